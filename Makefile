@@ -1,0 +1,30 @@
+# Every target creates .venv on its own when it is missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+
+$(VENV)/.core: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -e .
+	touch $@
+
+$(VENV)/.all: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -e '.[dev,vision,distributed]'
+	touch $@ $(VENV)/.core
+
+demo: $(VENV)/.core
+	$(BIN)/navtrade demo --out out
+
+test: $(VENV)/.all
+	$(BIN)/python -m pytest
+
+bench: $(VENV)/.all
+	$(BIN)/python bench/run_all.py
+
+clean:
+	rm -rf $(VENV) out
