@@ -1,0 +1,31 @@
+"""navtrade: trade studies for low-cost UAV integrated navigation.
+
+Conventions, stated once for the whole package:
+
+Frames
+    ``n``  navigation frame, local-level NED: x north, y east, z down (metres).
+    ``b``  body frame: x forward, y right, z down.
+    ``c``  camera frame, ``m`` map frame (scene matching only).
+Names
+    ``vec_a`` is a vector expressed in frame ``a`` (``velocity_n``); ``mat_ab`` maps
+    frame-``b`` vectors into frame ``a`` (``C_nb``).
+Units
+    SI (m, s, rad) inside the code; configuration and datasheet values carry their
+    unit in their name (``gyro_bias_dph`` deg/h, ``accel_bias_ug`` micro-g,
+    ``gyro_arw_dpsh`` deg/sqrt(h), ``accel_vrw_mpsph`` m/s/sqrt(h)); every conversion
+    constant lives in :mod:`navtrade.units`.
+Shapes
+    Monte Carlo arrays are shaped ``(runs, time, ...)``; one truth trajectory is
+    shaped ``(time, ...)`` and broadcasts against them.
+Randomness
+    Only through :func:`navtrade.sensors.noise.stream`, one ``numpy.random.Generator``
+    per (noise source, run) from a ``SeedSequence``: a run's numbers depend only on
+    the seed and the run index, never on how the runs are split into batches.
+"""
+
+__version__ = "0.1.0"
+
+from navtrade.config import Scenario, load_scenario
+from navtrade.experiments.montecarlo import simulate, evaluate
+
+__all__ = ["Scenario", "load_scenario", "simulate", "evaluate", "__version__"]

@@ -1,0 +1,1 @@
+"""Metrics, critical values and fits on simulation results."""

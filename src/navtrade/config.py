@@ -1,0 +1,347 @@
+"""Scenario configuration: a TOML file validated on load.
+
+A scenario is built in layers, later layers winning: a built-in preset (``paper``
+by default), the user's TOML file, an optional scene-matching evaluation
+(``--sm-from``), then ``--set KEY=VALUE`` overrides with dotted keys. Every key
+carries its unit in its name. Validation errors are raised as :class:`ScenarioError`
+with one line naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+PositiveS = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+FUSION_MODELS = ("mems", "mems+sm", "vn+mems+sm", "eskf")
+MECHANIZATIONS = ("kinematic", "local-level")
+
+
+class ScenarioError(ValueError):
+    """A scenario key has a value outside what is allowed (message is one line)."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+def _is_multiple(value: float, step: float) -> bool:
+    ratio = value / step
+    return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
+
+
+class Phase(_Strict):
+    """One flight phase: constant body rates and body-frame acceleration."""
+
+    duration_s: PositiveS
+    body_rate_dps: Vec3 = [0.0, 0.0, 0.0]
+    accel_mps2: Vec3 = [0.0, 0.0, 0.0]
+
+
+class Trajectory(_Strict):
+    """Truth flight: initial state (navigation frame NED) and phases."""
+
+    step_s: PositiveS = 0.1
+    initial_position_m: Vec3 = [0.0, 0.0, -1000.0]
+    initial_velocity_mps: Vec3 = [50.0, 0.0, 0.0]
+    initial_attitude_deg: Vec3 = [0.0, 0.0, 0.0]
+    phases: Annotated[list[Phase], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _phases_on_grid(self) -> "Trajectory":
+        for i, phase in enumerate(self.phases):
+            if not _is_multiple(phase.duration_s, self.step_s):
+                raise ValueError(
+                    f"trajectory.phases.{i}.duration_s = {phase.duration_s}: must be a "
+                    f"positive multiple of trajectory.step_s = {self.step_s}"
+                )
+        return self
+
+    @property
+    def duration_s(self) -> float:
+        return sum(p.duration_s for p in self.phases)
+
+
+class Imu(_Strict):
+    """MEMS IMU errors: ``grade`` times per-grade units, datasheet terms override.
+
+    ``*_walk_*`` terms are the paper's per-sample ``rand(0,1) * w`` draw (uniform on
+    [0, w], so a mean of w/2 on top of the bias); ``*_arw_*`` / ``*_vrw_*`` are
+    datasheet white-noise densities.
+    """
+
+    grade: NonNegative = 150.0
+    preset: str | None = None
+    grade_unit_gyro_bias_dph: NonNegative = 0.134
+    grade_unit_gyro_walk_dph: NonNegative = 0.0134
+    grade_unit_gyro_arw_dpsh: NonNegative = 0.0
+    grade_unit_accel_bias_ug: NonNegative = 1.0
+    grade_unit_accel_walk_ug: NonNegative = 0.1
+    grade_unit_accel_vrw_mpsph: NonNegative = 0.0
+    gyro_bias_dph: NonNegative | None = None
+    gyro_walk_dph: NonNegative | None = None
+    gyro_arw_dpsh: NonNegative | None = None
+    accel_bias_ug: NonNegative | None = None
+    accel_walk_ug: NonNegative | None = None
+    accel_vrw_mpsph: NonNegative | None = None
+    rate_hz: Annotated[float, Field(gt=0, le=10000)] = 10.0
+    bias_mode: Literal["fixed", "random"] = "fixed"
+
+    @model_validator(mode="after")
+    def _known_preset(self) -> "Imu":
+        from navtrade.sensors.imu import IMU_PRESETS
+
+        if self.preset is not None and self.preset not in IMU_PRESETS:
+            raise ValueError(
+                f"imu.preset = {self.preset!r}: must be one of {', '.join(IMU_PRESETS)}"
+            )
+        return self
+
+
+class VisualOdometry(_Strict):
+    """VO position solution every ``period_s``; its error accumulates per period."""
+
+    period_s: PositiveS = 1.0
+    error_m: NonNegative = 4.4
+
+
+class Baro(_Strict):
+    noise_m: NonNegative = 1.0
+
+
+class SceneMatching(_Strict):
+    """Absolute horizontal fixes every ``interval_s`` (the paper's T_sm)."""
+
+    interval_s: PositiveS = 100.0
+    accuracy_m: NonNegative = 50.0
+    distribution: Literal["uniform", "gaussian"] = "uniform"
+    outlier_probability: Annotated[float, Field(ge=0, le=1)] = 0.0
+    outlier_error_m: NonNegative = 500.0
+
+
+class Fusion(_Strict):
+    """Fusion model and the filters' tuning (noise densities, priors, gate)."""
+
+    model: Literal["mems", "mems+sm", "vn+mems+sm", "eskf"] = "vn+mems+sm"
+    mems_sm_accel_psd_m2ps3: Annotated[float, Field(gt=0)] = 1e-2
+    vo_filter_accel_psd_m2ps3: Annotated[float, Field(gt=0)] = 1.0
+    sm_filter_position_psd_m2ps: Annotated[float, Field(gt=0)] = 1e4
+    initial_position_sigma_m: Annotated[float, Field(gt=0)] = 1.0
+    initial_velocity_sigma_mps: Annotated[float, Field(gt=0)] = 0.1
+    sm_gate_sigma: Annotated[float, Field(gt=0)] | None = None
+
+
+class Ins(_Strict):
+    mechanization: Literal["kinematic", "local-level"] = "kinematic"
+
+
+class MonteCarlo(_Strict):
+    runs: Annotated[int, Field(ge=1, le=10_000_000)] = 30
+    seed: Annotated[int, Field(ge=0)] = 2024
+
+
+class Scenario(_Strict):
+    """A complete, validated scenario."""
+
+    name: str = "custom"
+    trajectory: Trajectory
+    imu: Imu = Imu()
+    vo: VisualOdometry = VisualOdometry()
+    baro: Baro = Baro()
+    sm: SceneMatching = SceneMatching()
+    fusion: Fusion = Fusion()
+    ins: Ins = Ins()
+    montecarlo: MonteCarlo = MonteCarlo()
+
+    @model_validator(mode="after")
+    def _intervals_on_grid(self) -> "Scenario":
+        step = self.trajectory.step_s
+        checks = {"sm.interval_s": self.sm.interval_s, "vo.period_s": self.vo.period_s}
+        for key, value in checks.items():
+            if not _is_multiple(value, step):
+                raise ValueError(
+                    f"{key} = {value}: must be a positive multiple of trajectory.step_s = {step}"
+                )
+        samples = self.imu.rate_hz * step
+        if abs(samples - round(samples)) > 1e-9 * samples or round(samples) < 1:
+            raise ValueError(
+                f"imu.rate_hz = {self.imu.rate_hz}: rate_hz * trajectory.step_s must be a "
+                f"whole number >= 1 (step {step} s)"
+            )
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "Scenario":
+        """A new scenario with dotted-key overrides applied and validated."""
+        data = self.to_dict()
+        for key, value in overrides.items():
+            _set_dotted(data, key, value)
+        return validate(data)
+
+
+def available_presets() -> list[str]:
+    folder = resources.files("navtrade") / "presets"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _preset_dict(name: str) -> dict[str, Any]:
+    path = resources.files("navtrade") / "presets" / f"{name}.toml"
+    if not path.is_file():
+        raise ScenarioError(f"--preset = {name!r}: must be one of {', '.join(available_presets())}")
+    return tomllib.loads(path.read_text())
+
+
+def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ScenarioError(f"--set {key!r}: a key is dotted names like sm.interval_s")
+    node: Any = data
+    for i, part in enumerate(parts[:-1]):
+        node = _child(node, part, ".".join(parts[: i + 1]))
+    last = parts[-1]
+    if isinstance(node, list):
+        index = _list_index(node, last, key)
+        node[index] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise ScenarioError(f"--set {key}: {'.'.join(parts[:-1])} is a value, not a table")
+
+
+def _child(node: Any, part: str, path: str) -> Any:
+    if isinstance(node, list):
+        return node[_list_index(node, part, path)]
+    if not isinstance(node, dict):
+        raise ScenarioError(f"--set {path}: the parent is a value, not a table")
+    if part not in node:
+        node[part] = {}
+    return node[part]
+
+
+def _list_index(node: list, part: str, path: str) -> int:
+    if not part.isdigit() or int(part) >= len(node):
+        raise ScenarioError(f"{path}: list index must be 0..{len(node) - 1}, got {part!r}")
+    return int(part)
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: a TOML value (number, bool, list, quoted string) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_assignments(items: list[str] | None) -> dict[str, Any]:
+    """``["sm.interval_s=50", "imu.grade=[1,2]"]`` -> ``{"sm.interval_s": 50, ...}``."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. sm.interval_s=50")
+        out[key.strip()] = parse_value(value.strip())
+    return out
+
+
+def _format_error(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    message = first["msg"].removeprefix("Value error, ")
+    if first["type"] == "extra_forbidden":
+        return f"{loc}: unknown key (see README, 'Scenario keys')"
+    if first["type"] == "missing":
+        return f"{loc}: required key is missing"
+    if not loc:
+        return message
+    return f"{loc} = {first.get('input')!r}: {message}"
+
+
+def validate(data: dict[str, Any]) -> Scenario:
+    """Validate a scenario dictionary; raise :class:`ScenarioError` with one line."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_error(err)) from None
+
+
+def sm_overrides_from_eval(path: str | Path, step_s: float) -> dict[str, Any]:
+    """SM model keys from a ``navtrade sm eval`` ``eval.json``.
+
+    The interval is the matcher's latency rounded up to the simulation step: a fix
+    cannot come faster than it is computed.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "eval.json"
+    try:
+        model = json.loads(path.read_text())["sm_model"]
+        accuracy_m = float(model["accuracy_m"])
+        latency_s = float(model["latency_s"])
+        outliers = float(model["outlier_probability"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ScenarioError(
+            f"--sm-from {path}: not a readable sm eval.json with an 'sm_model' object ({err})"
+        ) from None
+    interval_s = max(1, math.ceil(latency_s / step_s - 1e-9)) * step_s
+    return {
+        "sm.accuracy_m": accuracy_m,
+        "sm.outlier_probability": outliers,
+        "sm.interval_s": round(interval_s, 9),
+        "sm.distribution": model.get("distribution", "gaussian"),
+    }
+
+
+def load_scenario(
+    path: str | Path | None = None,
+    preset: str = "paper",
+    overrides: dict[str, Any] | None = None,
+    sm_from: str | Path | None = None,
+) -> Scenario:
+    """Load and validate a scenario: preset, then file, then ``sm_from``, then overrides.
+
+    Parameters
+    ----------
+    path : path to a TOML scenario, optional. Its tables are merged over the preset.
+    preset : name of a built-in preset (``paper``, ``physical``).
+    overrides : dotted keys to values, e.g. ``{"sm.interval_s": 50}``.
+    sm_from : a ``navtrade sm eval`` output (``eval.json`` or its folder).
+    """
+    data = _preset_dict(preset)
+    if path is not None:
+        try:
+            user = tomllib.loads(Path(path).read_text())
+        except OSError as err:
+            raise ScenarioError(f"scenario file {path}: cannot be read ({err.strerror})") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ScenarioError(f"scenario file {path}: invalid TOML ({err})") from None
+        data = _deep_merge(data, user)
+    data.setdefault("name", preset if path is None else Path(path).stem)
+    layered: dict[str, Any] = {}
+    if sm_from is not None:
+        step = validate(data).trajectory.step_s
+        layered.update(sm_overrides_from_eval(sm_from, step))
+    layered.update(overrides or {})
+    for key, value in layered.items():
+        _set_dotted(data, key, value)
+    return validate(data)

@@ -1,0 +1,1 @@
+"""Loosely coupled Kalman fusion: filter algebra, the paper's filters, the ESKF."""

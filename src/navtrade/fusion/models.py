@@ -1,0 +1,118 @@
+"""The paper's fusion models on INS position errors.
+
+All models work on errors in the NED frame: ``e_ins`` the free-INS position error,
+a fix observes ``z = e_ins - e_fix`` (navigation position minus fix), the filter
+estimates the error and the fused error is ``e_ins - estimate``.
+
+``mems``        INS alone.
+``mems+sm``     one position-velocity filter per horizontal axis on SM fixes
+                (white-acceleration density ``mems_sm_accel_psd_m2ps3``); the vertical
+                channel is unaided.
+``vn+mems+sm``  the paper's cascade: filter 1 (position-velocity,
+                ``vo_filter_accel_psd_m2ps3``) fuses the INS with VO every VO period
+                (and the barometer in the vertical); filter 2 (position random walk,
+                ``sm_filter_position_psd_m2ps``) estimates the remaining error of filter
+                1's output from the SM fixes.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from navtrade.config import Scenario
+from navtrade.fusion.linear import AxisFilter, estimate, gain_sequence
+from navtrade.sensors import scene_matching, visual_odometry
+
+_VARIANCE_FLOOR_M2 = 1e-12  # keeps S > 0 for error-free fixes
+
+
+@dataclass(frozen=True)
+class Epochs:
+    stride: int
+    indices: np.ndarray
+
+
+def sm_epochs(scenario: Scenario, samples: int) -> Epochs:
+    step = scenario.trajectory.step_s
+    return Epochs(round(scenario.sm.interval_s / step), scene_matching.fix_indices(scenario.sm, step, samples))
+
+
+def vo_epochs(scenario: Scenario, samples: int) -> Epochs:
+    stride = round(scenario.vo.period_s / scenario.trajectory.step_s)
+    return Epochs(stride, np.arange(stride, samples, stride))
+
+
+def mems_sm_filter(scenario: Scenario) -> AxisFilter:
+    f = scenario.fusion
+    r = scene_matching.sm_sigma_m(scenario.sm) ** 2 + _VARIANCE_FLOOR_M2
+    return AxisFilter(2, f.mems_sm_accel_psd_m2ps3, r, (f.initial_position_sigma_m**2, f.initial_velocity_sigma_mps**2))
+
+
+def vo_filter(scenario: Scenario, vertical: bool = False) -> AxisFilter:
+    f = scenario.fusion
+    r = (scenario.baro.noise_m if vertical else scenario.vo.error_m) ** 2 + _VARIANCE_FLOOR_M2
+    return AxisFilter(2, f.vo_filter_accel_psd_m2ps3, r, (f.initial_position_sigma_m**2, f.initial_velocity_sigma_mps**2))
+
+
+def sm_stage_filter(scenario: Scenario) -> AxisFilter:
+    f = scenario.fusion
+    r = scene_matching.sm_sigma_m(scenario.sm) ** 2 + _VARIANCE_FLOOR_M2
+    return AxisFilter(1, f.sm_filter_position_psd_m2ps, r, (f.initial_position_sigma_m**2,))
+
+
+def _apply(
+    spec: AxisFilter, scenario: Scenario, epochs: Epochs, errors: np.ndarray, fix_errors: np.ndarray, gate_sigma: float | None = None
+) -> np.ndarray:
+    """``errors - estimate`` for errors (runs, samples, axes), fix errors (runs, epochs, axes)."""
+    runs, samples, _ = errors.shape
+    out = errors.copy()
+    if len(epochs.indices) == 0:
+        return out
+    seq = gain_sequence(spec, scenario.trajectory.step_s, epochs.stride, len(epochs.indices))
+    z = np.moveaxis(errors[:, epochs.indices] - fix_errors, 1, 2)
+    out -= np.moveaxis(estimate(seq, z, samples, epochs.stride, gate_sigma), 1, 2)
+    return out
+
+
+def _sm_fix_errors(scenario: Scenario, epochs: Epochs, samples: int, runs: np.ndarray) -> np.ndarray:
+    return scene_matching.sm_errors(scenario.sm, epochs.indices, samples, scenario.montecarlo.seed, runs)
+
+
+def fuse(scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray) -> np.ndarray:
+    """Fused position errors of ``scenario.fusion.model`` (not ``eskf``).
+
+    Parameters
+    ----------
+    ins_errors_n : ndarray, shape (runs, samples, 3), m, NED free-INS position errors.
+    runs : run indices (they key the random draws).
+
+    Returns
+    -------
+    ndarray, shape (runs, samples, 3), m, NED.
+    """
+    model = scenario.fusion.model
+    runs_n, samples, _ = ins_errors_n.shape
+    if model == "mems":
+        return ins_errors_n.copy()
+    sm = sm_epochs(scenario, samples)
+    gate = scenario.fusion.sm_gate_sigma
+    if model == "mems+sm":
+        out = ins_errors_n.copy()
+        out[..., :2] = _apply(
+            mems_sm_filter(scenario), scenario, sm, ins_errors_n[..., :2], _sm_fix_errors(scenario, sm, samples, runs), gate
+        )
+        return out
+    if model == "vn+mems+sm":
+        vo = vo_epochs(scenario, samples)
+        seed = scenario.montecarlo.seed
+        vo_err = visual_odometry.vo_errors(scenario.vo, len(vo.indices), seed, runs)[:, 1:]
+        baro_err = visual_odometry.baro_errors(scenario.baro, len(vo.indices), seed, runs)[:, 1:, None]
+        stage1 = np.empty_like(ins_errors_n)
+        stage1[..., :2] = _apply(vo_filter(scenario), scenario, vo, ins_errors_n[..., :2], vo_err)
+        stage1[..., 2:] = _apply(vo_filter(scenario, vertical=True), scenario, vo, ins_errors_n[..., 2:], baro_err)
+        out = stage1.copy()
+        out[..., :2] = _apply(
+            sm_stage_filter(scenario), scenario, sm, stage1[..., :2], _sm_fix_errors(scenario, sm, samples, runs), gate
+        )
+        return out
+    raise ValueError(f"fusion.model = {model!r}: the linear models are mems, mems+sm, vn+mems+sm")

@@ -1,0 +1,1 @@
+"""Sensor error models: MEMS IMU, visual odometry with barometer, scene matching."""

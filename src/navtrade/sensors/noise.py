@@ -1,0 +1,49 @@
+"""The one source of randomness: a generator per (noise source, run).
+
+``SeedSequence(seed, spawn_key=(stream, run))`` makes run ``r``'s draws depend only
+on the seed, the source and ``r``: batches of runs can be split, reordered or
+distributed without changing a single number, and every sweep cell sees the same
+draws (common random numbers, which makes differences between cells less noisy).
+"""
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+STREAMS = {
+    "imu_bias": 0,
+    "gyro_walk": 1,
+    "accel_walk": 2,
+    "gyro_white": 3,
+    "accel_white": 4,
+    "vo": 5,
+    "baro": 6,
+    "sm": 7,
+    "sm_outlier": 8,
+}
+
+
+def generator(seed: int, stream: str, run: int) -> np.random.Generator:
+    """The generator of one noise source in one Monte Carlo run."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], run))))
+
+
+def draw(
+    seed: int,
+    stream: str,
+    runs: Sequence[int],
+    shape: tuple[int, ...],
+    kind: str = "uniform",
+) -> np.ndarray:
+    """Stacked draws of shape ``(len(runs), *shape)``.
+
+    ``kind`` is ``uniform`` (on [0, 1), the paper's rand) or ``normal`` (N(0, 1)).
+    """
+    sample: Callable[[np.random.Generator], np.ndarray] = {
+        "uniform": lambda g: g.random(shape),
+        "normal": lambda g: g.standard_normal(shape),
+    }[kind]
+    out = np.empty((len(runs), *shape))
+    for i, run in enumerate(runs):  # one generator per run keeps runs split-independent
+        out[i] = sample(generator(seed, stream, int(run)))
+    return out
