@@ -335,8 +335,7 @@ def load_scenario(
             raise ScenarioError(f"scenario file {path}: cannot be read ({err.strerror})") from None
         except tomllib.TOMLDecodeError as err:
             raise ScenarioError(f"scenario file {path}: invalid TOML ({err})") from None
-        data = _deep_merge(data, user)
-    data.setdefault("name", preset if path is None else Path(path).stem)
+        data = _deep_merge(data, {"name": Path(path).stem} | user)
     layered: dict[str, Any] = {}
     if sm_from is not None:
         step = validate(data).trajectory.step_s

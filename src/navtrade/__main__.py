@@ -1,0 +1,3 @@
+from navtrade.cli import main
+
+main()

@@ -1,0 +1,73 @@
+"""Scenario loading, overrides and bad input."""
+
+import json
+
+import pytest
+
+import navtrade
+from navtrade.config import ScenarioError, available_presets, parse_assignments, sm_overrides_from_eval
+
+
+def test_presets_load_and_paper_is_the_default():
+    assert {"paper", "physical"} <= set(available_presets())
+    paper = navtrade.load_scenario()
+    assert paper.name == "paper" and len(paper.trajectory.phases) == 7
+    assert paper.trajectory.duration_s == pytest.approx(1000.0)
+    physical = navtrade.load_scenario(preset="physical")
+    assert physical.ins.mechanization == "local-level" and physical.fusion.model == "eskf"
+
+
+def test_set_parses_toml_values_and_dotted_keys():
+    values = parse_assignments(["sm.interval_s=50", "imu.bias_mode=random", "trajectory.initial_velocity_mps=[1,2,3]"])
+    assert values == {"sm.interval_s": 50, "imu.bias_mode": "random", "trajectory.initial_velocity_mps": [1, 2, 3]}
+    sc = navtrade.load_scenario(overrides=values | {"trajectory.phases.0.duration_s": 20.0})
+    assert sc.sm.interval_s == 50 and sc.trajectory.phases[0].duration_s == 20.0
+
+
+def test_file_merges_over_preset(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text("[sm]\naccuracy_m = 10.0\n")
+    sc = navtrade.load_scenario(path)
+    assert sc.sm.accuracy_m == 10.0 and sc.sm.interval_s == 100.0 and sc.name == "s"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "fragment"),
+    [
+        ({"imu.nonsense": 1}, "imu.nonsense: unknown key"),
+        ({"imu.grade": "high"}, "imu.grade = 'high'"),
+        ({"sm.interval_s": -5}, "sm.interval_s = -5"),
+        ({"sm.interval_s": 0}, "sm.interval_s = 0"),
+        ({"sm.interval_s": 0.25}, "multiple of trajectory.step_s"),
+        ({"vo.period_s": float("nan")}, "vo.period_s = nan"),
+        ({"trajectory.phases": []}, "trajectory.phases"),
+        ({"imu.rate_hz": 15}, "imu.rate_hz = 15"),
+        ({"imu.preset": "unobtainium"}, "imu.preset = 'unobtainium'"),
+        ({"trajectory.phases.9.duration_s": 1}, "list index"),
+    ],
+)
+def test_bad_values_name_the_key_and_value(overrides, fragment):
+    with pytest.raises(ScenarioError) as err:
+        navtrade.load_scenario(overrides=overrides)
+    message = str(err.value)
+    assert fragment in message and "\n" not in message
+
+
+def test_malformed_toml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sm\naccuracy_m = ")
+    with pytest.raises(ScenarioError, match="invalid TOML"):
+        navtrade.load_scenario(bad)
+    with pytest.raises(ScenarioError, match="cannot be read"):
+        navtrade.load_scenario(tmp_path / "absent.toml")
+
+
+def test_sm_from_eval_sets_accuracy_outliers_and_interval(tmp_path):
+    (tmp_path / "eval.json").write_text(
+        json.dumps({"sm_model": {"accuracy_m": 12.0, "accuracy_x_m": 11, "accuracy_y_m": 13, "outlier_probability": 0.05, "latency_s": 0.23, "distribution": "gaussian"}})
+    )
+    assert sm_overrides_from_eval(tmp_path, 0.1)["sm.interval_s"] == pytest.approx(0.3)
+    sc = navtrade.load_scenario(sm_from=tmp_path / "eval.json")
+    assert (sc.sm.accuracy_m, sc.sm.outlier_probability, sc.sm.distribution) == (12.0, 0.05, "gaussian")
+    with pytest.raises(ScenarioError, match="sm_model"):
+        navtrade.load_scenario(sm_from=tmp_path / "missing.json")

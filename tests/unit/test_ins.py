@@ -1,0 +1,79 @@
+"""Strapdown INS against analytic references."""
+
+import numpy as np
+import pytest
+
+from navtrade.experiments import montecarlo as mc
+from navtrade.units import DPH, G0_MPS2, UG
+from tests.conftest import level_flight
+
+# 10 000 steps of positions ~1e5 m: rounding accumulates to ~1e-7 m; 1e-5 m leaves margin.
+ATOL_IDEAL_M = 1e-5
+
+
+@pytest.mark.parametrize("mechanization", ["kinematic", "local-level"])
+def test_ideal_imu_reproduces_truth(paper, mechanization):
+    scenario = paper.with_overrides({"imu.grade": 0.0, "ins.mechanization": mechanization})
+    truth = mc.truth_of(scenario)
+    gyro, accel = mc.imu_errors(scenario, np.arange(1))
+    assert not gyro.any() and not accel.any()
+    from navtrade import ins
+
+    C_nb, velocity_n, position_n = ins.integrate(truth, mechanization, gyro, accel)
+    np.testing.assert_allclose(position_n[0], truth.position_n, rtol=0, atol=ATOL_IDEAL_M)
+    np.testing.assert_allclose(velocity_n[0], truth.velocity_n, rtol=0, atol=1e-9)  # m/s
+    np.testing.assert_allclose(C_nb[0], truth.C_nb, rtol=0, atol=1e-12)
+
+
+def test_ideal_imu_at_higher_rate_reproduces_truth(paper):
+    scenario = paper.with_overrides({"imu.grade": 0.0, "imu.rate_hz": 100.0, "ins.mechanization": "local-level"})
+    errors = mc.ins_position_errors(scenario, np.arange(1))
+    assert errors.shape == (1, 10001, 3)
+    assert np.abs(errors).max() < ATOL_IDEAL_M
+
+
+def test_paper_flight_shape(paper):
+    truth = mc.truth_of(paper)
+    assert truth.output_time_s[-1] == pytest.approx(1000.0)
+    # turns -90 + 180 + 180 - 90 deg: the flight ends heading south, level
+    np.testing.assert_allclose(truth.C_nb[-1], np.diag([-1.0, -1.0, 1.0]), atol=1e-9)
+    speed = np.linalg.norm(truth.velocity_n, axis=1)
+    assert speed[0] == pytest.approx(50.0) and speed[-1] == pytest.approx(100.0)
+
+
+@pytest.mark.parametrize("mechanization", ["kinematic", "local-level"])
+def test_accelerometer_bias_gives_half_b_t_squared(mechanization):
+    bias_ug = 1000.0
+    scenario = level_flight(100.0, **{"imu.accel_bias_ug": bias_ug, "ins.mechanization": mechanization})
+    errors = mc.ins_position_errors(scenario, np.arange(1))[0]
+    t = mc.truth_of(scenario).output_time_s
+    expected = 0.5 * bias_ug * UG * t**2
+    # level flight, attitude exact: the trapezoid rule is exact for linear velocity error
+    for axis in range(3):
+        np.testing.assert_allclose(errors[:, axis], expected, rtol=1e-6, atol=1e-6)
+
+
+def test_horizontal_gyro_bias_gives_g_eps_t_cubed_over_six():
+    bias_dph = 10.0
+    scenario = level_flight(
+        300.0, speed_mps=0.0, **{"imu.gyro_bias_dph": bias_dph, "ins.mechanization": "local-level"}
+    )
+    errors = mc.ins_position_errors(scenario, np.arange(1))[0]
+    t = mc.truth_of(scenario).output_time_s
+    expected = G0_MPS2 * bias_dph * DPH * t**3 / 6
+    late = t >= 50.0
+    # Flat earth (no Schuler feedback): the cubic law holds to O(tilt) = eps t ~ 1.5e-2
+    # rad at 300 s, plus yaw-tilt cross coupling of the same order: 2 % tolerance.
+    for axis in (0, 1):
+        np.testing.assert_allclose(np.abs(errors[late, axis]), expected[late], rtol=0.02)
+
+
+def test_kinematic_gyro_bias_does_not_couple_gravity():
+    """In the paper's recursion a tilt only misdirects the velocity: error ~ V eps t^2 / 2."""
+    bias_dph = 10.0
+    scenario = level_flight(300.0, speed_mps=50.0, **{"imu.gyro_bias_dph": bias_dph})
+    errors = mc.ins_position_errors(scenario, np.arange(1))[0]
+    t = mc.truth_of(scenario).output_time_s
+    expected = 50.0 * bias_dph * DPH * t**2 / 2
+    # yaw error psi = eps t turns the north velocity east; small-angle, 1 % tolerance
+    np.testing.assert_allclose(np.abs(errors[100:, 1]), expected[100:], rtol=0.01)

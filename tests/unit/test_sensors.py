@@ -1,0 +1,54 @@
+"""Sensor error models: statistics within bounds derived from the run count."""
+
+import numpy as np
+import pytest
+
+from navtrade.config import SceneMatching, VisualOdometry
+from navtrade.sensors import noise, scene_matching, visual_odometry
+
+
+def test_vo_error_drifts_linearly_with_the_number_of_periods():
+    runs = np.arange(2000)
+    vo = VisualOdometry(period_s=1.0, error_m=4.0)
+    errors = visual_odometry.vo_errors(vo, 100, seed=1, runs=runs)
+    k = np.arange(101)
+    mean = errors.mean(axis=0)[:, 0]
+    se = errors.std(axis=0)[1:, 0] / np.sqrt(len(runs))
+    # E[e_k] = eps k / 2; 5 standard errors keeps a false alarm below 1e-6 per point
+    assert np.all(np.abs(mean[1:] - 2.0 * k[1:]) < 5 * se)
+    # Var[e_k] = k eps^2 / 12: relative sd of a sample variance is sqrt(2 / runs) = 3.2 %
+    var = errors.var(axis=0)[:, 0]
+    np.testing.assert_allclose(var[10::10], k[10::10] * 16.0 / 12, rtol=5 * np.sqrt(2 / len(runs)))
+    assert errors[:, 0].tolist() == [[0.0, 0.0]] * len(runs)
+
+
+@pytest.mark.parametrize("distribution", ["uniform", "gaussian"])
+def test_sm_error_has_the_stated_variance(distribution):
+    sm = SceneMatching(interval_s=1.0, accuracy_m=30.0, distribution=distribution)
+    idx = scene_matching.fix_indices(sm, 0.1, 10001)
+    assert idx[0] == 10 and idx[-1] == 10000
+    errors = scene_matching.sm_errors(sm, idx, 10001, seed=3, runs=np.arange(20))
+    n = errors.size
+    # centred, sigma = a / sqrt(12); bounds of 5 standard errors
+    assert abs(errors.mean()) < 5 * (30 / np.sqrt(12)) / np.sqrt(n)
+    assert errors.var() == pytest.approx(30**2 / 12, rel=5 * np.sqrt(2 / n) * (1.0 if distribution == "gaussian" else 0.6))
+    if distribution == "uniform":
+        assert np.abs(errors).max() <= 15.0
+
+
+def test_outliers_occur_at_the_stated_rate():
+    sm = SceneMatching(interval_s=0.1, accuracy_m=10.0, outlier_probability=0.2, outlier_error_m=1000.0)
+    idx = scene_matching.fix_indices(sm, 0.1, 10001)
+    errors = scene_matching.sm_errors(sm, idx, 10001, seed=3, runs=np.arange(5))
+    share = (np.abs(errors[..., 0]) > 5.0).mean()
+    n = errors[..., 0].size
+    # an outlier is within +-5 m with probability 1 %: expected share 0.2 * 0.99
+    assert share == pytest.approx(0.198, abs=5 * np.sqrt(0.2 * 0.8 / n))
+
+
+def test_draws_depend_only_on_seed_stream_and_run():
+    a = noise.draw(7, "sm", [0, 1, 2, 3], (5,))
+    b = noise.draw(7, "sm", [2, 3], (5,))
+    np.testing.assert_array_equal(a[2:], b)
+    assert not np.array_equal(noise.draw(8, "sm", [0], (5,)), a[:1])
+    assert not np.array_equal(noise.draw(7, "vo", [0], (5,)), a[:1])
