@@ -142,3 +142,161 @@ _mount_optional()
 
 def main() -> None:
     app()
+
+
+VaryOpt = Annotated[Optional[list[str]], typer.Option("--vary", help="KEY=SPEC: a list 10,50,150 or a range start:stop:step; repeatable.")]
+ModelsOpt = Annotated[Optional[list[str]], typer.Option("--model", help="Fusion model(s) to compare; repeatable.")]
+
+
+@app.command()
+def sweep(
+    scenario: ScenarioArg = None,
+    vary: VaryOpt = None,
+    model: ModelsOpt = None,
+    preset: PresetOpt = "paper",
+    runs: RunsOpt = None,
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    sm_from: SmFromOpt = None,
+    out: Annotated[Path, typer.Option("--out", help="Result: .nc (netCDF) or .zarr (Zarr store).")] = ...,
+    json_: JsonOpt = False,
+) -> None:
+    """Monte Carlo metrics over a grid of scenario keys and fusion models."""
+    from navtrade.experiments import sweep as sweeps
+
+    with user_errors():
+        if not str(out).endswith((".nc", ".zarr")):
+            raise ScenarioError(f"--out {out}: must end in .nc (netCDF) or .zarr (Zarr store)")
+        base = scenario_from_options(scenario, preset, set_, runs, seed, sm_from=sm_from)
+        grid = sweeps.build_grid(base, sweeps.parse_vary(vary), model)
+    with progress_bar("sweep", sweeps.total_work(grid), enabled=not json_) as advance:
+        ds = sweeps.run_sweep(grid, progress=advance)
+    sweeps.write(ds, out)
+    if json_:
+        summary = {
+            "out": str(out),
+            "dims": dict(ds.sizes),
+            "runs": base.montecarlo.runs,
+            "seed": base.montecarlo.seed,
+            "mean_error_m": {"min": float(ds.mean_error_m.min()), "max": float(ds.mean_error_m.max())},
+        }
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        stderr.print(f"wrote {out}: {dict(ds.sizes)}")
+
+
+critical_app = typer.Typer(help="Critical SM accuracy (Fig. 4) and critical SM time (Figs. 6-7).", no_args_is_help=True)
+app.add_typer(critical_app, name="critical")
+
+
+def _cases(vary: list[str] | None, default: list[str] | None = None) -> list[dict]:
+    import itertools
+
+    from navtrade.experiments.sweep import parse_vary
+
+    axes = parse_vary(vary or default)
+    return [dict(zip(axes, combo)) for combo in itertools.product(*axes.values())]
+
+
+def _write_critical(results: list[dict], out: Path, figure, stem: str) -> None:
+    from navtrade import plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    keys = list(dict.fromkeys(k for r in results for k in r))
+    with open(out / f"{stem}.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, keys)
+        writer.writeheader()
+        writer.writerows(results)
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in results:
+        lines.append("| " + " | ".join("none in range" if r.get(k) is None else _fmt(r.get(k)) for k in keys) + " |")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    plots.save(figure, out / f"{stem}.png")
+
+
+def _fmt(value) -> str:
+    return f"{value:.1f}" if isinstance(value, float) else str(value)
+
+
+def _emit(results: list[dict], json_: bool, value_key: str) -> None:
+    if json_:
+        sys.stdout.write(json.dumps({"results": results}) + "\n")
+        return
+    table = Table(title=value_key)
+    keys = list(dict.fromkeys(k for r in results for k in r))
+    for k in keys:
+        table.add_column(k, justify="right")
+    for r in results:
+        table.add_row(*("none in range" if r.get(k) is None else _fmt(r.get(k)) for k in keys))
+    Console().print(table)
+
+
+@critical_app.command("accuracy")
+def critical_accuracy_cmd(
+    scenario: ScenarioArg = None,
+    target_error_m: Annotated[str, typer.Option("--target-error-m", help="Target mean errors, e.g. 10,30,50.")] = "10,30,50",
+    vary: VaryOpt = None,
+    model: Annotated[str, typer.Option("--model", help="Fusion model whose error must meet the target.")] = "mems+sm",
+    preset: PresetOpt = "paper",
+    runs: RunsOpt = None,
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figure and table.")] = None,
+    json_: JsonOpt = False,
+) -> None:
+    """SM accuracy at which the mean error reaches each target, per SM interval (Fig. 4)."""
+    from navtrade.analysis import critical
+    from navtrade.experiments.sweep import parse_spec
+
+    with user_errors():
+        base = scenario_from_options(scenario, preset, set_, runs, seed, model)
+        targets = [float(t) for t in parse_spec("--target-error-m", target_error_m)]
+        if any(not np.isfinite(t) or t <= 0 for t in targets):
+            raise ScenarioError(f"--target-error-m {target_error_m}: targets must be finite and > 0")
+        cases = _cases(vary, ["sm.interval_s=5,10,20,40,60,80,100"])
+        for case in cases:
+            base.with_overrides(case)
+    with progress_bar("critical accuracy", 0, enabled=not json_) as advance:
+        found = critical.critical_accuracy(base, cases, targets, progress=advance)
+    results = [r.as_dict("critical_accuracy_m") for r in found]
+    if out is not None:
+        from navtrade import plots
+
+        _write_critical(results, out, plots.critical_accuracy(results), "critical_accuracy")
+    _emit(results, json_, "critical_accuracy_m")
+
+
+@critical_app.command("time")
+def critical_time_cmd(
+    scenario: ScenarioArg = None,
+    vary: VaryOpt = None,
+    interval_s: Annotated[str, typer.Option("--interval-s", help="SM-time grid searched, s.")] = "10:400:10",
+    preset: PresetOpt = "paper",
+    runs: RunsOpt = None,
+    seed: SeedOpt = None,
+    set_: SetOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figure and table.")] = None,
+    json_: JsonOpt = False,
+) -> None:
+    """SM interval where VN+MEMS+SM and MEMS+SM have equal mean error (Figs. 6-7)."""
+    from navtrade.analysis import critical
+    from navtrade.experiments.sweep import parse_spec
+
+    with user_errors():
+        base = scenario_from_options(scenario, preset, set_, runs, seed)
+        grid = [float(t) for t in parse_spec("--interval-s", interval_s)]
+        if len(grid) < 3:
+            raise ScenarioError(f"--interval-s {interval_s}: needs at least 3 intervals")
+        cases = _cases(vary, ["imu.grade=100:185:5", "sm.accuracy_m=10,30,50"])
+        for case in cases:
+            for t in (grid[0], grid[-1]):
+                base.with_overrides(case | {"sm.interval_s": t})
+    total = len(cases) * len(grid) * 2 * base.montecarlo.runs
+    with progress_bar("critical time", total, enabled=not json_) as advance:
+        found = critical.critical_time(base, cases, grid, progress=advance)
+    results = [r.as_dict("critical_time_s") for r in found]
+    if out is not None:
+        from navtrade import plots
+
+        _write_critical(results, out, plots.critical_time(results), "critical_time")
+    _emit(results, json_, "critical_time_s")

@@ -81,8 +81,8 @@ class Imu(_Strict):
 
     grade: NonNegative = 150.0
     preset: str | None = None
-    grade_unit_gyro_bias_dph: NonNegative = 0.134
-    grade_unit_gyro_walk_dph: NonNegative = 0.0134
+    grade_unit_gyro_bias_dph: NonNegative = 0.104
+    grade_unit_gyro_walk_dph: NonNegative = 0.0104
     grade_unit_gyro_arw_dpsh: NonNegative = 0.0
     grade_unit_accel_bias_ug: NonNegative = 1.0
     grade_unit_accel_walk_ug: NonNegative = 0.1

@@ -4,6 +4,8 @@ Runs are processed in chunks whose size bounds memory (the INS keeps attitude
 matrices per IMU sample); inside a chunk everything is vectorized over runs.
 """
 
+import json
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from functools import lru_cache
 
@@ -54,14 +56,41 @@ def _runs_identical(scenario: Scenario) -> bool:
     return noiseless and scenario.imu.bias_mode == "fixed"
 
 
+def ins_key(scenario: Scenario) -> str:
+    """What the free-INS errors depend on: trajectory, IMU, mechanization, seed."""
+    data = scenario.to_dict()
+    return json.dumps({k: data[k] for k in ("trajectory", "imu", "ins", "montecarlo")}, sort_keys=True)
+
+
+_INS_CACHE: OrderedDict[tuple, np.ndarray] = OrderedDict()
+_INS_CACHE_BYTES = 256 * 2**20
+
+
 def ins_position_errors(scenario: Scenario, runs: np.ndarray) -> np.ndarray:
-    """Free-INS position errors at the output samples, m, NED, (runs, samples, 3)."""
+    """Free-INS position errors at the output samples, m, NED, (runs, samples, 3).
+
+    Cached (a few hundred MB at most): root finding and sweeps over SM or filter
+    settings evaluate the same INS many times.
+    """
+    key = (ins_key(scenario), tuple(runs))
+    if key in _INS_CACHE:
+        _INS_CACHE.move_to_end(key)
+        return _INS_CACHE[key]
+    errors = _ins_position_errors(scenario, runs)
+    errors.flags.writeable = False
+    _INS_CACHE[key] = errors
+    while sum(a.nbytes for a in _INS_CACHE.values()) > _INS_CACHE_BYTES and len(_INS_CACHE) > 1:
+        _INS_CACHE.popitem(last=False)
+    return errors
+
+
+def _ins_position_errors(scenario: Scenario, runs: np.ndarray) -> np.ndarray:
     truth = truth_of(scenario)
     computed = runs[:1] if _runs_identical(scenario) else runs
     gyro, accel = imu_errors(scenario, computed)
     _, _, position_n = ins.integrate(truth, scenario.ins.mechanization, gyro, accel)
     errors = position_n[:, :: truth.step_ratio] - truth.position_n[:: truth.step_ratio]
-    return np.broadcast_to(errors, (len(runs),) + errors.shape[1:])
+    return np.broadcast_to(errors, (len(runs),) + errors.shape[1:]).copy() if len(computed) < len(runs) else errors
 
 
 def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarray | None = None) -> np.ndarray:

@@ -1,0 +1,170 @@
+"""Critical values: the SM accuracy for a target error, the SM time where models cross.
+
+Critical SM accuracy (the paper's Fig. 4): for a fixed SM interval, the accuracy
+``a`` at which the Monte Carlo mean error equals a target. With common random
+numbers the mean is a smooth, increasing function of ``a``, so Brent's method
+finds it; the interval comes from solving ``mean +- 1.96 se = target``.
+
+Critical SM time (Figs. 6-7): the interval at which VN+MEMS+SM and MEMS+SM have
+the same mean error, the first sign change from VN-worse to VN-better
+(``poly4``: the paper's 4th-order polynomial fits of both curves; ``direct``: the
+difference of the Monte Carlo means, linearly interpolated). Both carry a
+bootstrap interval over runs (runs are resampled jointly across all cells, which
+keeps their pairing under common random numbers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.polynomial import Polynomial
+from scipy.optimize import brentq
+
+from navtrade.config import Scenario
+from navtrade.experiments import montecarlo as mc
+from navtrade.experiments.sweep import Cell, cell_stats
+
+Z95 = 1.959964
+
+
+@dataclass
+class Critical:
+    """One critical value with its case and confidence interval (None: none in range)."""
+
+    fixed: dict
+    method: str
+    value: float | None
+    ci_low: float | None
+    ci_high: float | None
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self, value_key: str) -> dict:
+        return self.fixed | self.extra | {"method": self.method, value_key: self.value, "ci_low": self.ci_low, "ci_high": self.ci_high}
+
+
+def first_down_crossing(x: np.ndarray, diff: np.ndarray) -> float | None:
+    """First x where ``diff`` goes from > 0 to <= 0, linearly interpolated."""
+    for i in range(len(x) - 1):
+        if diff[i] > 0 >= diff[i + 1]:
+            return float(x[i] + (x[i + 1] - x[i]) * diff[i] / (diff[i] - diff[i + 1]))
+    return None
+
+
+def poly4_crossing(
+    x: np.ndarray, y_reference: np.ndarray, y_candidate: np.ndarray, near: float | None = None
+) -> float | None:
+    """Down-crossing of fit(candidate) - fit(reference), both 4th-order least squares.
+
+    A quartic difference can have spurious roots near the ends of the grid; when
+    the direct method found a crossing (``near``), the fitted crossing nearest to
+    it is the one that describes the same sign change, otherwise the first.
+    """
+    degree = min(4, len(x) - 1)
+    diff = Polynomial.fit(x, y_candidate, degree) - Polynomial.fit(x, y_reference, degree)
+    roots = sorted(r.real for r in diff.roots() if abs(r.imag) < 1e-9 and x[0] <= r.real <= x[-1])
+    down = [float(r) for r in roots if diff.deriv()(r) < 0]
+    if not down:
+        return None
+    return min(down, key=lambda r: abs(r - near)) if near is not None else down[0]
+
+
+@dataclass
+class CrossingData:
+    """Per-run mean errors of both models on the interval grid, (runs, intervals)."""
+
+    interval_s: np.ndarray
+    reference: np.ndarray
+    candidate: np.ndarray
+
+    def crossings(self, runs: np.ndarray | None = None) -> tuple[float | None, float | None]:
+        ref = self.reference if runs is None else self.reference[runs]
+        cand = self.candidate if runs is None else self.candidate[runs]
+        a, b = ref.mean(axis=0), cand.mean(axis=0)
+        direct = first_down_crossing(self.interval_s, b - a)
+        return poly4_crossing(self.interval_s, a, b, near=direct), direct
+
+
+def crossing_data(base: Scenario, interval_s: Sequence[float], reference: str = "mems+sm", candidate: str = "vn+mems+sm", progress=None) -> CrossingData:
+    cells = [
+        Cell((i, m), model, base.with_overrides({"sm.interval_s": float(t), "fusion.model": model}))
+        for i, t in enumerate(interval_s)
+        for m, model in enumerate((reference, candidate))
+    ]
+    stats = cell_stats(cells, progress=progress)
+    per_run = np.stack([s.mean_norm for s in stats], axis=1).reshape(-1, len(interval_s), 2)
+    return CrossingData(np.asarray(interval_s, float), per_run[..., 0], per_run[..., 1])
+
+
+def _bootstrap(data: CrossingData, seed: int, resamples: int) -> tuple[list, list]:
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(99,)))
+    runs = data.reference.shape[0]
+    poly, direct = [], []
+    for _ in range(resamples):
+        p, d = data.crossings(rng.integers(0, runs, runs))
+        poly.append(p)
+        direct.append(d)
+    return poly, direct
+
+
+def _interval(samples: list) -> tuple[float | None, float | None]:
+    found = np.array([s for s in samples if s is not None])
+    if len(found) < 0.5 * len(samples):  # most resamples see no crossing: no honest interval
+        return None, None
+    return float(np.percentile(found, 2.5)), float(np.percentile(found, 97.5))
+
+
+def critical_time(
+    base: Scenario, cases: Sequence[dict], interval_s: Sequence[float], resamples: int = 200, progress=None
+) -> list[Critical]:
+    """Critical SM time for each case (dict of fixed overrides), by ``poly4`` and ``direct``."""
+    results = []
+    for case in cases:
+        data = crossing_data(base.with_overrides(case), interval_s, progress=progress)
+        poly, direct = data.crossings()
+        boot_poly, boot_direct = _bootstrap(data, base.montecarlo.seed, resamples)
+        for method, value, boot in (("poly4", poly, boot_poly), ("direct", direct, boot_direct)):
+            low, high = _interval(boot)
+            results.append(Critical(dict(case), method, value, low, high))
+    return results
+
+
+def _solve_accuracy(curve: Callable[[float], float], target: float, upper_m: float) -> float | None:
+    """Accuracy where ``curve`` reaches ``target`` in [0, upper_m], or None."""
+    if curve(0.0) >= target:
+        return None
+    hi = 10.0
+    while curve(hi) < target:
+        if hi >= upper_m:
+            return None
+        hi = min(2 * hi, upper_m)
+    return float(brentq(lambda a: curve(a) - target, 0.0, hi, xtol=1e-3, rtol=1e-4))
+
+
+def critical_accuracy(
+    base: Scenario, cases: Sequence[dict], targets_m: Sequence[float], upper_m: float = 20_000.0, progress=None
+) -> list[Critical]:
+    """Critical SM accuracy for each case and target (the scenario's fusion model)."""
+    results = []
+    for case in cases:
+        scenario = base.with_overrides(case)
+        memo: dict[float, dict] = {}
+
+        def metrics(accuracy_m: float) -> dict:
+            if accuracy_m not in memo:
+                memo[accuracy_m] = mc.evaluate(scenario.with_overrides({"sm.accuracy_m": accuracy_m}))
+                if progress:
+                    progress(1)
+            return memo[accuracy_m]
+
+        def curve(sign: float) -> Callable[[float], float]:
+            return lambda a: metrics(a)["mean_error_m"] + sign * Z95 * np.nan_to_num(metrics(a)["se_mean_error_m"])
+
+        for target in targets_m:
+            value = _solve_accuracy(curve(0.0), target, upper_m)
+            # a larger mean reaches the target at a smaller accuracy
+            low = _solve_accuracy(curve(+1.0), target, upper_m)
+            high = _solve_accuracy(curve(-1.0), target, upper_m)
+            results.append(Critical(dict(case), "direct", value, low, high, {"target_error_m": float(target)}))
+    return results

@@ -1,0 +1,178 @@
+"""Parameter sweeps: a grid of scenario keys x fusion models -> an xarray Dataset.
+
+Cells that share the INS inputs (trajectory, IMU, mechanization, seed) share one
+free-INS computation per chunk of runs; only per-run statistics are kept, never
+(runs, time) arrays, so memory does not grow with flight length x runs x cells.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from navtrade import __version__
+from navtrade.analysis.metrics import METRICS, STANDARD_ERRORS, RunStats, summarize
+from navtrade.config import FUSION_MODELS, Scenario, ScenarioError, parse_value
+from navtrade.experiments import montecarlo as mc
+
+MAX_GRID_VALUES = 100_000
+
+
+def parse_spec(key: str, spec: str) -> list:
+    """Values of a ``--vary KEY=SPEC``: a list ``10,50,150`` or a range ``start:stop:step``.
+
+    Ranges include ``stop`` when it lies on the grid (``10:200:10`` has 20 values).
+    """
+    spec = spec.strip()
+    if not spec:
+        raise ScenarioError(f"--vary {key}: empty value list")
+    if ":" in spec:
+        parts = spec.split(":")
+        try:
+            start, stop, step = (float(p) for p in parts) if len(parts) == 3 else (None,) * 3
+        except ValueError:
+            start = None
+        if start is None or not all(math.isfinite(v) for v in (start, stop, step)):
+            raise ScenarioError(f"--vary {key}={spec}: a range is start:stop:step with finite numbers")
+        if step <= 0 or stop < start:
+            raise ScenarioError(f"--vary {key}={spec}: a range needs step > 0 and stop >= start")
+        count = math.floor((stop - start) / step + 1e-9) + 1
+        if count > MAX_GRID_VALUES:
+            raise ScenarioError(f"--vary {key}={spec}: {count} values, more than the {MAX_GRID_VALUES} allowed")
+        values = [round(start + i * step, 12) for i in range(count)]
+        return [int(v) if v.is_integer() and all(float(p).is_integer() for p in parts) else v for v in values]
+    values = [parse_value(v.strip()) for v in spec.split(",")]
+    if len(values) > MAX_GRID_VALUES:
+        raise ScenarioError(f"--vary {key}: {len(values)} values, more than the {MAX_GRID_VALUES} allowed")
+    return values
+
+
+def parse_vary(items: Sequence[str] | None) -> dict[str, list]:
+    """``["sm.interval_s=10:50:10", ...]`` -> ordered ``{key: values}``."""
+    axes: dict[str, list] = {}
+    for item in items or []:
+        key, sep, spec = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError(f"--vary {item!r}: expected KEY=SPEC, e.g. sm.interval_s=10:200:10")
+        if key in axes:
+            raise ScenarioError(f"--vary {key}: given twice")
+        if key == "fusion.model":
+            raise ScenarioError("--vary fusion.model: use --model (repeatable) to compare models")
+        axes[key] = parse_spec(key, spec)
+    return axes
+
+
+@dataclass(frozen=True)
+class Cell:
+    index: tuple[int, ...]
+    model: str
+    scenario: Scenario
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A validated sweep: every cell's scenario is checked before anything runs."""
+
+    base: Scenario
+    axes: dict[str, list]
+    models: tuple[str, ...]
+    cells: tuple[Cell, ...]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.axes.values()) + (len(self.models),)
+
+    def definition(self) -> dict:
+        return {"axes": self.axes, "models": list(self.models)}
+
+
+def build_grid(base: Scenario, axes: dict[str, list], models: Sequence[str] | None = None) -> Grid:
+    """All cells of ``axes`` x ``models``, each validated (errors name the key and value)."""
+    models = tuple(models or (base.fusion.model,))
+    for model in models:
+        if model not in FUSION_MODELS:
+            raise ScenarioError(f"--model {model!r}: must be one of {', '.join(FUSION_MODELS)}")
+    cells = []
+    for combo in itertools.product(*(range(len(v)) for v in axes.values())):
+        overrides = {key: axes[key][i] for key, i in zip(axes, combo)}
+        for m_index, model in enumerate(models):
+            cells.append(Cell(combo + (m_index,), model, base.with_overrides(overrides | {"fusion.model": model})))
+    return Grid(base, axes, models, tuple(cells))
+
+
+def cell_stats(
+    cells: Sequence[Cell], run_range: tuple[int, int] | None = None, progress: Callable[[int], None] | None = None
+) -> list[RunStats]:
+    """Per-run statistics of each cell for runs ``[start, stop)`` (all runs by default).
+
+    Cells sharing INS inputs reuse one free-INS computation per chunk of runs.
+    """
+    groups: dict[str, list[int]] = {}
+    for i, cell in enumerate(cells):
+        groups.setdefault(mc.ins_key(cell.scenario), []).append(i)
+    parts: list[list[RunStats]] = [[] for _ in cells]
+    for members in groups.values():
+        first = cells[members[0]].scenario
+        start, stop = run_range or (0, first.montecarlo.runs)
+        for runs in mc.run_chunks(stop - start, mc.chunk_size(first), start):
+            linear = [i for i in members if cells[i].model != "eskf"]
+            ins_errors = mc.ins_position_errors(first, runs) if linear else None
+            for i in members:
+                errors = mc.position_errors(cells[i].scenario, runs, ins_errors if cells[i].model != "eskf" else None)
+                parts[i].append(RunStats.from_errors(errors))
+                if progress:
+                    progress(len(runs))
+    return [RunStats.concat(p) for p in parts]
+
+
+def to_dataset(grid: Grid, stats: Sequence[RunStats]) -> xr.Dataset:
+    """Labelled metrics: one dimension per varied key plus ``model``."""
+    dims = tuple(grid.axes) + ("model",)
+    arrays = {name: np.full(grid.shape, np.nan) for name in METRICS + STANDARD_ERRORS}
+    for cell, st in zip(grid.cells, stats):
+        for name, value in summarize(st).items():
+            arrays[name][cell.index] = value
+    coords = {key: values for key, values in grid.axes.items()} | {"model": list(grid.models)}
+    data_vars = {
+        name: (dims, arr, {"units": "m", "long_name": name.replace("_", " ")}) for name, arr in arrays.items()
+    }
+    return xr.Dataset(
+        data_vars,
+        coords=coords,
+        attrs={
+            "navtrade_version": __version__,
+            "scenario_json": grid.base.model_dump_json(),
+            "sweep_json": json.dumps(grid.definition()),
+            "runs": grid.base.montecarlo.runs,
+            "seed": grid.base.montecarlo.seed,
+            "engine": "mc",
+        },
+    )
+
+
+def run_sweep(grid: Grid, progress: Callable[[int], None] | None = None) -> xr.Dataset:
+    """Simulate every cell and return the metrics Dataset."""
+    return to_dataset(grid, cell_stats(grid.cells, progress=progress))
+
+
+def total_work(grid: Grid) -> int:
+    """Run-cells of the grid (the progress total)."""
+    return sum(cell.scenario.montecarlo.runs for cell in grid.cells)
+
+
+def write(ds: xr.Dataset, path) -> None:
+    """Write to netCDF (``.nc``) or Zarr (``.zarr``) chosen by the suffix."""
+    path = str(path)
+    if path.endswith(".nc"):
+        ds.to_netcdf(path, engine="h5netcdf")
+    elif path.endswith(".zarr"):
+        ds.to_zarr(path, mode="w")
+    else:
+        raise ScenarioError(f"--out {path}: must end in .nc (netCDF) or .zarr (Zarr store)")
