@@ -1,0 +1,544 @@
+"""Closed-loop error-state Kalman filter (ESKF): INS + VO + barometer + SM at once.
+
+The equations are stated in full in ``docs/eskf.md`` ("ESKF"); the code follows
+them line by line.
+
+Error state (19), every component "estimate minus truth":
+
+====  =======  =================================================================
+idx   name     meaning
+====  =======  =================================================================
+0:3   dp_n     position error, m, NED
+3:6   dv       velocity error, m/s: NED (``local-level``) or body frame
+               (``kinematic``: the paper's ``v_b += a dt``, ``p += C_nb v_b dt``)
+6:9   phi_n    attitude error, rad, NED: ``C_nb_est = (I - [phi x]) C_nb_true``
+9:12  dbg_b    gyro bias estimate minus true gyro bias, rad/s, body
+12:15 dba_b    accelerometer bias estimate minus true bias, m/s^2, body
+15:17 de_vo    VO horizontal error estimate minus true VO error, m, NED x/y
+17:19 dd_vo    VO drift estimate minus true drift, m/s, NED x/y
+====  =======  =================================================================
+
+Design (see the docs for the assumptions):
+
+* **Gains are data independent.** F is linearized about the truth trajectory,
+  the measurement times and R are fixed, so one covariance pass per scenario gives
+  the gain of every update for every run (:func:`schedule`, cached).
+* **Closed loop.** Each run keeps its own navigation state (attitude, velocity,
+  position), bias compensation and VO-error estimate; after every update the
+  estimated errors are removed from them and the error state is reset to zero,
+  so the prior error-state mean is always zero and an update is ``dx = K y``
+  with ``y`` the predicted minus the measured observation.
+* **Batching.** Runs are vectorized; time is a Python loop over the segments
+  between updates (the INS inside a segment uses :mod:`navtrade.kinematics`
+  exactly like the free INS, so an ideal IMU reproduces the truth).
+
+Known means of the paper's ``rand`` terms are compensated: the IMU walk term
+``w U`` has mean ``w/2`` (the bias estimates start there) and the VO error grows
+by ``error_m/2`` per period on average (the drift estimate starts at
+``error_m / (2 period_s)``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from navtrade import kinematics
+from navtrade.config import Scenario
+from navtrade.fusion import kalman
+from navtrade.sensors import imu as imu_model
+from navtrade.sensors import scene_matching, visual_odometry
+from navtrade.trajectory import Truth
+from navtrade.units import DPH, DPSH, MPSPH, UG
+
+N_STATES = 19
+POS, VEL, ATT, BG, BA, EVO, DVO = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
+                                   slice(12, 15), slice(15, 17), slice(17, 19))
+
+INITIAL_ATTITUDE_SIGMA_RAD = 1e-3
+"""Prior attitude sigma, rad. The INS starts at the true attitude (``ins.py``); a
+small positive prior (an alignment residual of 0.06 deg) keeps P0 positive definite."""
+MEASUREMENT_VARIANCE_FLOOR_M2 = 1e-6
+"""Added to every R (1 mm): VO has no white error and ideal fixes have none at all."""
+_GYRO_BIAS_SIGMA_FLOOR_RPS = 1e-9
+_ACCEL_BIAS_SIGMA_FLOOR_MPS2 = 1e-7
+_VO_ERROR_SIGMA_M = 1e-3  # VO starts at the truth (vo_errors epoch 0 is 0)
+_VO_DRIFT_SIGMA_FLOOR_MPS = 1e-6
+_CHUNK_STEPS = 2048  # IMU steps discretized at once (bounds memory)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v x]`` for v of shape (..., 3): ``skew(a) @ b == cross(a, b)``."""
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+# ----------------------------------------------------------------------------- model
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Filter noise in SI units, derived from the scenario (docs: "Q" and "R").
+
+    Attributes
+    ----------
+    gyro_psd : (rad/s)^2 s, white rate noise density: ARW^2 + w_g^2 h / 12.
+    accel_psd : (m/s^2)^2 s, white acceleration noise density: VRW^2 + w_a^2 h / 12.
+    vo_psd_m2ps : m^2/s, VO error random walk: error_m^2 / (12 period_s).
+    gyro_walk_mean_rps, accel_walk_mean_mps2 : mean of the walk term, w/2.
+    vo_drift_mean_mps : mean VO drift, error_m / (2 period_s).
+    p0 : (19,) prior variances.
+    r_vo_m2, r_baro_m2, r_sm_m2 : observation variances per axis, m^2.
+    """
+
+    gyro_psd: float
+    accel_psd: float
+    vo_psd_m2ps: float
+    gyro_walk_mean_rps: float
+    accel_walk_mean_mps2: float
+    vo_drift_mean_mps: float
+    p0: np.ndarray
+    r_vo_m2: float
+    r_baro_m2: float
+    r_sm_m2: float
+
+
+def noise_model(scenario: Scenario, imu_step_s: float) -> NoiseModel:
+    """The filter's Q, R and prior from the scenario's sensor models."""
+    terms = imu_model.resolve_terms(scenario.imu)
+    h = imu_step_s
+    walk_g, walk_a = terms.gyro_walk_dph * DPH, terms.accel_walk_ug * UG
+    # a per-sample uniform[0, w) draw: variance w^2/12 per sample of length h
+    # = white density w^2 h / 12 (same increment variance (w h)^2 / 12)
+    gyro_psd = (terms.gyro_arw_dpsh * DPSH) ** 2 + walk_g**2 * h / 12.0
+    accel_psd = (terms.accel_vrw_mpsph * MPSPH) ** 2 + walk_a**2 * h / 12.0
+    period, eps = scenario.vo.period_s, scenario.vo.error_m
+    f = scenario.fusion
+    sigma = np.concatenate([
+        np.full(3, f.initial_position_sigma_m),
+        np.full(3, f.initial_velocity_sigma_mps),
+        np.full(3, INITIAL_ATTITUDE_SIGMA_RAD),
+        np.full(3, max(terms.gyro_bias_dph * DPH, _GYRO_BIAS_SIGMA_FLOOR_RPS)),
+        np.full(3, max(terms.accel_bias_ug * UG, _ACCEL_BIAS_SIGMA_FLOOR_MPS2)),
+        np.full(2, _VO_ERROR_SIGMA_M),
+        # the drift mean is known (eps/2 per period); its prior allows 100 % error
+        np.full(2, max(eps / (2.0 * period), _VO_DRIFT_SIGMA_FLOOR_MPS)),
+    ])
+    floor = MEASUREMENT_VARIANCE_FLOOR_M2
+    return NoiseModel(
+        gyro_psd=gyro_psd,
+        accel_psd=accel_psd,
+        vo_psd_m2ps=eps**2 / (12.0 * period),
+        gyro_walk_mean_rps=walk_g / 2.0,
+        accel_walk_mean_mps2=walk_a / 2.0,
+        vo_drift_mean_mps=eps / (2.0 * period),
+        p0=sigma**2,
+        r_vo_m2=floor,
+        r_baro_m2=scenario.baro.noise_m**2 + floor,
+        r_sm_m2=scene_matching.sm_sigma_m(scenario.sm) ** 2 + floor,
+    )
+
+
+def continuous_noise(model: NoiseModel) -> np.ndarray:
+    """Qc (19, 19). The rate and acceleration noises enter through C_nb, but they
+    are isotropic, so ``C q I C' = q I`` and Qc is constant."""
+    Qc = np.zeros((N_STATES, N_STATES))
+    Qc[VEL, VEL] = model.accel_psd * np.eye(3)
+    Qc[ATT, ATT] = model.gyro_psd * np.eye(3)
+    Qc[EVO, EVO] = model.vo_psd_m2ps * np.eye(2)
+    return Qc
+
+
+def system_matrices(truth: Truth, mechanization: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+    """F of IMU steps ``start..stop-1``, linearized about the truth at mid-step, (steps, 19, 19).
+
+    kinematic:    dp' = C dv_b + [v_n x] phi,  dv_b' = -dba,      phi' = C dbg
+    local-level:  dp' = dv_n,  dv_n' = [f_n x] phi - C dba,       phi' = C dbg
+    both:         de_vo' = dd_vo;  biases and drift constant.
+    C is the mid-step body-to-NED matrix, v_n the mid-step velocity, f_n the
+    specific force of the step (``(v[k+1] - v[k]) / h - g``).
+    """
+    stop = len(truth.delta_theta_b) if stop is None else stop
+    C = kinematics.half_step_C(truth.C_nb[start : stop + 1], truth.delta_theta_b[start:stop])
+    v = truth.velocity_n[start : stop + 1]
+    F = np.zeros((stop - start, N_STATES, N_STATES))
+    if mechanization == "kinematic":
+        F[:, POS, VEL] = C
+        F[:, POS, ATT] = _skew(0.5 * (v[1:] + v[:-1]))
+        F[:, VEL, BA] = -np.eye(3)
+    elif mechanization == "local-level":
+        f_n = np.diff(v, axis=0) / truth.imu_step_s - kinematics.GRAVITY_N_MPS2
+        F[:, POS, VEL] = np.eye(3)
+        F[:, VEL, ATT] = _skew(f_n)
+        F[:, VEL, BA] = -C
+    else:
+        raise ValueError(f"ins.mechanization = {mechanization!r}: must be kinematic or local-level")
+    F[:, ATT, BG] = C
+    F[:, EVO, DVO] = np.eye(2)
+    return F
+
+
+_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(4)
+
+
+def discretize(F: np.ndarray, Qc: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Batched, exact :func:`navtrade.fusion.kalman.van_loan` for these F, (steps, 19, 19) each.
+
+    Every F above is nilpotent with ``F^4 = 0`` (the couplings form chains
+    bias -> attitude -> velocity -> position of length <= 3), so
+    ``Phi(s) = I + F s + F^2 s^2/2 + F^3 s^3/6`` exactly and the Van Loan integral
+    ``Qd = int_0^dt Phi(s) Qc Phi(s)' ds`` has a polynomial integrand of degree
+    <= 6, integrated exactly by 4-point Gauss-Legendre. Same result as
+    ``kalman.van_loan`` (scipy ``expm``, 2-5 ms a call: a 10 000-step flight would
+    take tens of seconds); tests compare the two.
+    """
+    F2 = F @ F
+    F3 = F2 @ F
+    eye = np.eye(F.shape[-1])
+
+    def phi(s: float) -> np.ndarray:
+        return eye + F * s + F2 * (s * s / 2.0) + F3 * (s**3 / 6.0)
+
+    Qd = np.zeros_like(F)
+    for node, weight in zip(_GAUSS_NODES, _GAUSS_WEIGHTS):
+        P = phi(0.5 * dt_s * (node + 1.0))
+        Qd += (0.5 * dt_s * weight) * (P @ Qc @ np.swapaxes(P, -1, -2))
+    return phi(dt_s), 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
+
+
+def observation_matrices() -> tuple[np.ndarray, np.ndarray]:
+    """H of the VO + baro update (3, 19) and of the SM update (2, 19).
+
+    VO:   y = p_est[x, y] + e_vo_est - z_vo   = dp[x, y] + de_vo + noise
+    baro: y = p_est[z] - z_baro                = dp[z] + noise
+    SM:   y = p_est[x, y] - z_sm               = dp[x, y] + noise
+    """
+    H_vo = np.zeros((3, N_STATES))
+    H_vo[0, 0] = H_vo[1, 1] = H_vo[2, 2] = 1.0
+    H_vo[0, 15] = H_vo[1, 16] = 1.0
+    H_sm = np.zeros((2, N_STATES))
+    H_sm[0, 0] = H_sm[1, 1] = 1.0
+    return H_vo, H_sm
+
+
+# ------------------------------------------------------------------- covariance pass
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """The data-independent part of the filter: every gain of the flight.
+
+    Attributes
+    ----------
+    events : (events,) IMU sample indices with an update, increasing.
+    vo_epoch : (events,) VO epoch number updated there, -1 if none.
+    sm_fix : (events,) SM fix number updated there, -1 if none.
+    K_vo : (vo epochs, 19, 3) gains of the VO + baro updates.
+    K_sm : (fixes, 19, 2) gains of the SM updates (applied after the VO update of
+        the same epoch).
+    S_sm : (fixes, 2, 2) SM innovation covariances, m^2.
+    sigma : (samples, 19) posterior standard deviations at the output samples.
+    P_position : (samples, 3, 3) posterior position covariance, m^2.
+    P : (samples, 19, 19) full posterior covariance, only with ``diagnostics``.
+    min_eigenvalue, min_correlation_eigenvalue : (imu samples,) smallest eigenvalue
+        of P and of its correlation matrix after every IMU step (prior, or
+        posterior at updates), only with ``diagnostics``.
+    noise : the noise model used.
+    """
+
+    events: np.ndarray
+    vo_epoch: np.ndarray
+    sm_fix: np.ndarray
+    K_vo: np.ndarray
+    K_sm: np.ndarray
+    S_sm: np.ndarray
+    sigma: np.ndarray
+    P_position: np.ndarray
+    noise: NoiseModel
+    P: np.ndarray | None = None
+    min_eigenvalue: np.ndarray | None = None
+    min_correlation_eigenvalue: np.ndarray | None = None
+
+
+def _epochs(scenario: Scenario, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
+    """VO and SM epochs as IMU sample indices (same grids as ``fusion.models``)."""
+    samples = len(truth.output_time_s)
+    step = scenario.trajectory.step_s
+    stride = round(scenario.vo.period_s / step)
+    vo = np.arange(stride, samples, stride)
+    sm = scene_matching.fix_indices(scenario.sm, step, samples)
+    return vo * truth.step_ratio, sm * truth.step_ratio
+
+
+def covariance_pass(scenario: Scenario, truth: Truth, diagnostics: bool = False) -> Schedule:
+    """Run the covariance recursion once over the flight (uncached; see :func:`schedule`).
+
+    Per IMU step ``P = Phi P Phi' + Qd``; at a VO epoch the VO + baro update, at
+    an SM epoch then the SM update, each ``kalman.correct`` (Joseph form).
+    """
+    h = truth.imu_step_s
+    steps = len(truth.delta_theta_b)
+    ratio = truth.step_ratio
+    model = noise_model(scenario, h)
+    Qc = continuous_noise(model)
+    H_vo, H_sm = observation_matrices()
+    R_vo = np.diag([model.r_vo_m2, model.r_vo_m2, model.r_baro_m2])
+    R_sm = model.r_sm_m2 * np.eye(2)
+    vo_at, sm_at = _epochs(scenario, truth)
+    events = np.union1d(vo_at, sm_at).astype(int)
+    vo_epoch = np.searchsorted(vo_at, events)
+    vo_epoch = np.where(np.isin(events, vo_at), vo_epoch, -1)
+    sm_fix = np.searchsorted(sm_at, events)
+    sm_fix = np.where(np.isin(events, sm_at), sm_fix, -1)
+    is_vo = np.full(steps + 1, -1)
+    is_vo[vo_at] = np.arange(len(vo_at))
+    is_sm = np.full(steps + 1, -1)
+    is_sm[sm_at] = np.arange(len(sm_at))
+
+    samples = steps // ratio + 1
+    K_vo = np.empty((len(vo_at), N_STATES, 3))
+    K_sm = np.empty((len(sm_at), N_STATES, 2))
+    S_sm = np.empty((len(sm_at), 2, 2))
+    sigma = np.empty((samples, N_STATES))
+    P_position = np.empty((samples, 3, 3))
+    P_all = np.empty((samples, N_STATES, N_STATES)) if diagnostics else None
+    min_eig = np.empty(steps + 1) if diagnostics else None
+    min_corr = np.empty(steps + 1) if diagnostics else None
+
+    P = np.diag(model.p0)
+
+    def record(i: int) -> None:
+        if diagnostics:
+            eig = np.linalg.eigvalsh(P)
+            d = 1.0 / np.sqrt(np.diag(P))
+            min_eig[i] = eig[0]
+            min_corr[i] = np.linalg.eigvalsh(P * d[:, None] * d[None, :])[0]
+        if i % ratio == 0:
+            j = i // ratio
+            sigma[j] = np.sqrt(np.diag(P))
+            P_position[j] = P[POS, POS]
+            if diagnostics:
+                P_all[j] = P
+
+    record(0)
+    for start in range(0, steps, _CHUNK_STEPS):
+        stop = min(start + _CHUNK_STEPS, steps)
+        Phi, Qd = discretize(system_matrices(truth, scenario.ins.mechanization, start, stop), Qc, h)
+        for k in range(start, stop):
+            P = kalman.predict(P, Phi[k - start], Qd[k - start])
+            i = k + 1
+            if is_vo[i] >= 0:
+                K_vo[is_vo[i]], P, _ = kalman.correct(P, H_vo, R_vo)
+            if is_sm[i] >= 0:
+                K_sm[is_sm[i]], P, S_sm[is_sm[i]] = kalman.correct(P, H_sm, R_sm)
+            record(i)
+    return Schedule(
+        events=events, vo_epoch=vo_epoch, sm_fix=sm_fix, K_vo=K_vo, K_sm=K_sm, S_sm=S_sm,
+        sigma=sigma, P_position=P_position, noise=model,
+        P=P_all, min_eigenvalue=min_eig, min_correlation_eigenvalue=min_corr,
+    )
+
+
+_SCHEDULES: OrderedDict[str, Schedule] = OrderedDict()
+_SCHEDULES_MAX = 16
+
+
+def _schedule_key(scenario: Scenario, truth: Truth) -> str:
+    # gains are the same for every run and seed: everything but montecarlo matters,
+    # plus the truth the filter is linearized about
+    data = scenario.to_dict()
+    data.pop("montecarlo", None)
+    data.pop("name", None)
+    digest = hashlib.sha1(truth.C_nb.tobytes())
+    digest.update(truth.velocity_n.tobytes())
+    digest.update(np.float64(truth.imu_step_s).tobytes())
+    return json.dumps(data, sort_keys=True) + digest.hexdigest()
+
+
+def schedule(scenario: Scenario, truth: Truth) -> Schedule:
+    """The cached :func:`covariance_pass` of a scenario (shared by all runs and seeds)."""
+    key = _schedule_key(scenario, truth)
+    if key in _SCHEDULES:
+        _SCHEDULES.move_to_end(key)
+        return _SCHEDULES[key]
+    result = covariance_pass(scenario, truth)
+    _SCHEDULES[key] = result
+    while len(_SCHEDULES) > _SCHEDULES_MAX:
+        _SCHEDULES.popitem(last=False)
+    return result
+
+
+# ---------------------------------------------------------------- per-run feedback loop
+
+
+@dataclass(frozen=True)
+class EskfResult:
+    """Per-run outputs of the filter.
+
+    Attributes
+    ----------
+    position_error_n : (runs, samples, 3), m, NED, navigation position minus truth.
+    gyro_bias_rps : (runs, samples, 3), rad/s, body, gyro bias estimate (the
+        compensation applied), or None when not recorded.
+    accel_bias_mps2 : (runs, samples, 3), m/s^2, body, accelerometer bias estimate.
+    vo_drift_mps : (runs, 2), m/s, NED x/y, final VO drift estimate.
+    sm_accepted : (runs, fixes) bool, SM fixes that passed the gate.
+    """
+
+    position_error_n: np.ndarray
+    gyro_bias_rps: np.ndarray | None
+    accel_bias_mps2: np.ndarray | None
+    vo_drift_mps: np.ndarray
+    sm_accepted: np.ndarray
+
+
+def _dot_rows(y: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``K @ y[r]`` for every run r, (runs, 19); row-wise, so batch-size independent."""
+    return (y[:, None, :] * K[None, :, :]).sum(axis=-1)
+
+
+def run(
+    scenario: Scenario,
+    truth: Truth,
+    gyro_error: np.ndarray,
+    accel_error: np.ndarray,
+    runs: np.ndarray,
+    record_biases: bool = False,
+) -> EskfResult:
+    """Fly every run with the closed-loop ESKF.
+
+    Parameters
+    ----------
+    scenario : the scenario (sensors, fusion tuning, mechanization, seed).
+    truth : its truth trajectory (``experiments.montecarlo.truth_of``).
+    gyro_error, accel_error : (runs, imu steps, 3), rad and m/s, increment errors
+        added to ``truth.delta_theta_b`` and to ``truth.delta_u_b`` (kinematic) or
+        ``truth.delta_v_b`` (local-level).
+    runs : run indices (they key the VO, baro and SM draws).
+    record_biases : keep the bias estimates at every output sample.
+    """
+    mech = scenario.ins.mechanization
+    sched = schedule(scenario, truth)
+    model = sched.noise
+    h = truth.imu_step_s
+    ratio = truth.step_ratio
+    runs = np.asarray(runs)
+    n_runs = len(runs)
+    steps = len(truth.delta_theta_b)
+    samples = steps // ratio + 1
+    seed = scenario.montecarlo.seed
+
+    # measurement errors: the same draws as the linear models (fusion.models)
+    vo_at, sm_at = _epochs(scenario, truth)
+    vo_err = visual_odometry.vo_errors(scenario.vo, len(vo_at), seed, runs)[:, 1:]
+    baro_err = visual_odometry.baro_errors(scenario.baro, len(vo_at), seed, runs)[:, 1:]
+    sm_err = scene_matching.sm_errors(scenario.sm, sm_at // ratio, samples, seed, runs)
+    gate = scenario.fusion.sm_gate_sigma
+
+    theta_meas = truth.delta_theta_b + gyro_error
+    if mech == "kinematic":
+        accel_meas = truth.delta_u_b + accel_error
+    elif mech == "local-level":
+        accel_meas = truth.delta_v_b + accel_error
+    else:
+        raise ValueError(f"ins.mechanization = {mech!r}: must be kinematic or local-level")
+
+    # nominal state per run, starting at the truth
+    C = np.broadcast_to(truth.C_nb[0], (n_runs, 3, 3)).copy()
+    if mech == "kinematic":
+        vel = np.broadcast_to(truth.velocity0_b, (n_runs, 3)).copy()  # v_b
+    else:
+        vel = np.broadcast_to(truth.velocity_n[0], (n_runs, 3)).copy()  # v_n
+    pos = np.broadcast_to(truth.position_n[0], (n_runs, 3)).copy()
+    bg = np.full((n_runs, 3), model.gyro_walk_mean_rps)
+    ba = np.full((n_runs, 3), model.accel_walk_mean_mps2)
+    e_vo = np.zeros((n_runs, 2))
+    d_vo = np.full((n_runs, 2), model.vo_drift_mean_mps)
+
+    out = np.empty((n_runs, samples, 3))
+    out[:, 0] = pos - truth.position_n[0]
+    bg_hist = np.empty((n_runs, samples, 3)) if record_biases else None
+    ba_hist = np.empty((n_runs, samples, 3)) if record_biases else None
+    if record_biases:
+        bg_hist[:, 0], ba_hist[:, 0] = bg, ba
+    accepted = np.ones((n_runs, len(sm_at)), dtype=bool)
+
+    start = 0
+    bounds = list(sched.events) + ([steps] if (not len(sched.events) or sched.events[-1] != steps) else [])
+    for n, stop in enumerate(bounds):
+        # --- strapdown over IMU steps start..stop-1 with constant bias compensation
+        dtheta = theta_meas[:, start:stop] - bg[:, None, :] * h
+        daccel = accel_meas[:, start:stop] - ba[:, None, :] * h
+        C_seg = kinematics.attitude_chain(C, kinematics.rotation_matrices(dtheta))
+        if mech == "kinematic":
+            v_b = kinematics.cumulative(vel, daccel)
+            v_n = np.einsum("...ij,...j->...i", C_seg, v_b)
+            vel = v_b[:, -1]
+        else:
+            v_n = kinematics.local_level_velocity_n(C_seg, vel, dtheta, daccel, h)
+            vel = v_n[:, -1]
+        p_seg = kinematics.trapezoid_positions(pos, v_n, h)
+        C, pos = C_seg[:, -1], p_seg[:, -1]
+        # VO error estimate follows its drift estimate
+        e_vo = e_vo + d_vo * ((stop - start) * h)
+
+        # output samples strictly inside the segment (no update there)
+        first = -(-(start + 1) // ratio) * ratio
+        inner = np.arange(first, stop, ratio)
+        if len(inner):
+            out[:, inner // ratio] = p_seg[:, inner - start] - truth.position_n[inner]
+            if record_biases:
+                bg_hist[:, inner // ratio], ba_hist[:, inner // ratio] = bg[:, None], ba[:, None]
+
+        # --- updates at sample `stop`
+        if n < len(sched.events):
+            epoch, fix = sched.vo_epoch[n], sched.sm_fix[n]
+            if epoch >= 0:
+                # y = predicted - measured observation  (= H dx + noise)
+                y = np.empty((n_runs, 3))
+                y[:, :2] = pos[:, :2] + e_vo - (truth.position_n[stop, :2] + vo_err[:, epoch])
+                y[:, 2] = pos[:, 2] - (truth.position_n[stop, 2] + baro_err[:, epoch])
+                C, vel, pos, bg, ba, e_vo, d_vo = _feedback(
+                    _dot_rows(y, sched.K_vo[epoch]), C, vel, pos, bg, ba, e_vo, d_vo)
+            if fix >= 0:
+                y = pos[:, :2] - (truth.position_n[stop, :2] + sm_err[:, fix])
+                dx = _dot_rows(y, sched.K_sm[fix])
+                if gate is not None:
+                    limit = gate * np.sqrt(np.diag(sched.S_sm[fix]))
+                    accepted[:, fix] = np.all(np.abs(y) <= limit, axis=1)
+                    dx = np.where(accepted[:, fix, None], dx, 0.0)
+                C, vel, pos, bg, ba, e_vo, d_vo = _feedback(dx, C, vel, pos, bg, ba, e_vo, d_vo)
+        if stop % ratio == 0:
+            out[:, stop // ratio] = pos - truth.position_n[stop]
+            if record_biases:
+                bg_hist[:, stop // ratio], ba_hist[:, stop // ratio] = bg, ba
+        start = stop
+    return EskfResult(out, bg_hist, ba_hist, d_vo, accepted)
+
+
+def _feedback(dx, C, vel, pos, bg, ba, e_vo, d_vo):
+    """Remove the estimated errors from the nominal state (then the error state is 0).
+
+    ``x_est <- x_est - dx`` for position, velocity (v_b or v_n), biases and VO error;
+    attitude ``C_nb <- exp([phi x]) C_nb`` since ``C_true = (I + [phi x]) C_est``.
+    The reset Jacobian is taken as the identity (first order in phi).
+    """
+    C = kinematics.rotation_matrices(dx[:, ATT]) @ C
+    return (C, vel - dx[:, VEL], pos - dx[:, POS], bg - dx[:, BG], ba - dx[:, BA],
+            e_vo - dx[:, EVO], d_vo - dx[:, DVO])
+
+
+def position_errors(
+    scenario: Scenario, truth: Truth, gyro_error: np.ndarray, accel_error: np.ndarray, runs: np.ndarray
+) -> np.ndarray:
+    """Navigation position errors of the ESKF at the output samples, m, NED, (runs, samples, 3).
+
+    See :func:`run` for the parameters.
+    """
+    return run(scenario, truth, gyro_error, accel_error, runs).position_error_n
