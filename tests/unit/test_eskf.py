@@ -43,10 +43,12 @@ def test_discretize_matches_van_loan(mechanization):
 
 
 @pytest.mark.parametrize("mechanization", MECHANIZATIONS)
-def test_ideal_sensors_give_zero_error(mechanization):
+@pytest.mark.parametrize("grid", [{"sm.interval_s": 20.0}, {"sm.interval_s": 2.5, "imu.rate_hz": 20.0}])
+def test_ideal_sensors_give_zero_error(mechanization, grid):
+    # second grid: SM fixes between VO epochs, two IMU samples per output sample
     scenario = short_flight(
         **{"ins.mechanization": mechanization, "imu.grade": 0.0, "sm.accuracy_m": 0.0, "vo.error_m": 0.0,
-           "baro.noise_m": 0.0, "sm.interval_s": 20.0}
+           "baro.noise_m": 0.0} | grid
     )
     errors = run_eskf(scenario, [0, 1]).position_error_n
     # The filter's INS is the free INS's code (navtrade.kinematics) on exact increments,

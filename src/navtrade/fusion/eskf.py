@@ -49,7 +49,7 @@ import numpy as np
 
 from navtrade import kinematics
 from navtrade.config import Scenario
-from navtrade.fusion import kalman
+from navtrade.fusion import kalman, models
 from navtrade.sensors import imu as imu_model
 from navtrade.sensors import scene_matching, visual_odometry
 from navtrade.trajectory import Truth
@@ -269,10 +269,8 @@ class Schedule:
 def _epochs(scenario: Scenario, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
     """VO and SM epochs as IMU sample indices (same grids as ``fusion.models``)."""
     samples = len(truth.output_time_s)
-    step = scenario.trajectory.step_s
-    stride = round(scenario.vo.period_s / step)
-    vo = np.arange(stride, samples, stride)
-    sm = scene_matching.fix_indices(scenario.sm, step, samples)
+    vo = models.vo_epochs(scenario, samples).indices
+    sm = models.sm_epochs(scenario, samples).indices
     return vo * truth.step_ratio, sm * truth.step_ratio
 
 
@@ -461,7 +459,7 @@ def run(
     e_vo = np.zeros((n_runs, 2))
     d_vo = np.full((n_runs, 2), model.vo_drift_mean_mps)
 
-    out = np.empty((n_runs, samples, 3))
+    out = np.full((n_runs, samples, 3), np.nan)  # every sample is written below
     out[:, 0] = pos - truth.position_n[0]
     bg_hist = np.empty((n_runs, samples, 3)) if record_biases else None
     ba_hist = np.empty((n_runs, samples, 3)) if record_biases else None
