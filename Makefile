@@ -18,7 +18,7 @@ $(VENV)/.all: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.core
 
 demo: $(VENV)/.core
-	$(BIN)/navtrade demo --out out
+	$(BIN)/navtrade reproduce --quick --out out
 
 test: $(VENV)/.all
 	$(BIN)/python -m pytest

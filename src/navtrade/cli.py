@@ -58,7 +58,7 @@ def scenario_from_options(scenario, preset, set_, runs=None, seed=None, model=No
 
 
 @contextlib.contextmanager
-def progress_bar(description: str, total: int, enabled: bool = True):
+def progress_bar(description: str, total: int | None, enabled: bool = True):
     """A rich progress bar on stderr; yields ``advance(n)``."""
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True, disable=not enabled) as bar:
@@ -300,3 +300,24 @@ def critical_time_cmd(
 
         _write_critical(results, out, plots.critical_time(results), "critical_time")
     _emit(results, json_, "critical_time_s")
+
+
+@app.command()
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.html, figures and data.")] = Path("out"),
+    quick: Annotated[bool, typer.Option("--quick", help="Few runs, coarse grids (about two minutes).")] = False,
+) -> None:
+    """Every figure of the paper, and a report of its claims beside ours."""
+    from navtrade.report import reproduce as run_reproduction
+
+    with progress_bar("reproduce (run-cells)", None) as advance:
+        result = run_reproduction(out, quick=quick, advance=advance)
+    held = sum(c.holds is True for c in result.claims)
+    judged = sum(c.holds is not None for c in result.claims)
+    stderr.print(f"wrote {out}/report.md and report.html: {held} of {judged} paper claims hold ({len(result.figures)} figures)")
+
+
+@app.command()
+def demo(out: Annotated[Path, typer.Option("--out")] = Path("out")) -> None:
+    """The main job on the built-in defaults: the quick reproduction of the paper."""
+    reproduce(out=out, quick=True)

@@ -158,3 +158,36 @@ def _axes(ax):
         fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
         return fig, ax
     return ax.figure, ax
+
+
+def error_vs_time_panels(results: dict[str, xr.Dataset], title: str | None = None, run: int = 0):
+    """The paper's Fig. 2: one panel per model, X (blue) and Y (orange) error against time."""
+    fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 3.6), constrained_layout=True, squeeze=False)
+    for ax, (model, ds), tag in zip(axes[0], results.items(), "abcdef"):
+        err = ds.error_n.isel(run=run)
+        ax.plot(ds.time, err.sel(axis="north"), color="tab:blue", lw=1, label="X (north)")
+        ax.plot(ds.time, err.sel(axis="east"), color="tab:orange", lw=1, label="Y (east)")
+        ax.set_title(f"({tag}) {style(model)['label']}")
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("position error [m]")
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def metric_lines_models(ds: xr.Dataset, x: str, models, metric: str = "mean_error_m", logy: bool = False, title: str | None = None, ax=None):
+    """A metric against sweep key ``x``, one line per fusion model."""
+    fig, ax = _axes(ax)
+    for model in models:
+        ax.plot(ds[x].values, ds[metric].sel(model=model).values, marker="o", ms=3, **style(model))
+    ax.set_xlabel(_label(x))
+    ax.set_ylabel(f"{metric.replace('_m', '').replace('_', ' ')} [m]")
+    if logy:
+        ax.set_yscale("log")
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
