@@ -1,0 +1,24 @@
+"""`reproduce --quick` writes every figure and a claims table with a row per claim."""
+
+import re
+
+import pytest
+
+from navtrade.report import reproduce
+
+FIGURES = ["fig2", "fig3a", "fig3b", "fig3c", "fig4", "fig5a", "fig5b", "fig5c", "fig6a", "fig6b", "fig7", "fig8a", "fig8b", "physical"]
+
+
+@pytest.mark.slow
+def test_quick_reproduction_writes_figures_and_claims(tmp_path):
+    result = reproduce(tmp_path, quick=True)
+    names = [n for n, _ in result.figures]
+    for stem in FIGURES:
+        assert any(n.startswith(stem) for n in names), stem
+        assert all((tmp_path / n).stat().st_size > 5_000 for n in names)
+    report = (tmp_path / "report.md").read_text()
+    rows = [line for line in report.splitlines() if re.match(r"\| (\d|phys)", line)]
+    assert len(rows) == len(result.claims) >= 20
+    for claim in result.claims:
+        assert claim.kind in {"predicted", "new"} or claim.kind.startswith("fitted")
+    assert "data:image/png;base64" in (tmp_path / "report.html").read_text()

@@ -1,0 +1,46 @@
+"""Critical-value machinery on synthetic curves with known answers."""
+
+import numpy as np
+import pytest
+
+from navtrade.analysis import critical
+
+
+def test_direct_crossing_interpolates_the_first_down_crossing():
+    x = np.array([10.0, 20.0, 30.0, 40.0, 50.0])
+    diff = np.array([-1.0, 2.0, 1.0, -1.0, -3.0])  # first + -> - between 30 and 40
+    assert critical.first_down_crossing(x, diff) == pytest.approx(35.0)
+    assert critical.first_down_crossing(x, -np.abs(diff)) is None
+
+
+def test_poly4_recovers_a_known_crossing():
+    t = np.linspace(10, 250, 25)
+    reference = 0.01 * t**2  # grows quadratically (MEMS+SM between fixes)
+    candidate = 1.35 * t  # grows linearly (VO drift): equal at t = 135 s
+    assert critical.poly4_crossing(t, reference, candidate) == pytest.approx(135.0, rel=1e-6)
+    assert critical.poly4_crossing(t, reference, reference + 1.0) is None
+
+
+def test_bootstrap_interval_brackets_the_crossing_of_noisy_runs():
+    rng = np.random.default_rng(0)
+    t = np.linspace(10, 250, 25)
+    runs = 200
+    reference = 0.01 * t**2 + rng.normal(0, 5, (runs, 25))
+    candidate = 1.35 * t + rng.normal(0, 5, (runs, 25))
+    data = critical.CrossingData(t, reference, candidate)
+    poly, direct = data.crossings()
+    boot_poly, boot_direct = critical._bootstrap(data, seed=1, resamples=200)
+    for value, boot in ((poly, boot_poly), (direct, boot_direct)):
+        low, high = critical._interval(boot)
+        assert low <= value <= high
+        # per-point noise 5 m / sqrt(200) against a slope difference ~1.35 m/s: width < 5 s;
+        # linear interpolation of the direct method across a 10 s cell biases it by < 1 s
+        assert low - 1.0 < 135.0 < high + 1.0 and high - low < 5.0
+
+
+def test_accuracy_root_finding_inverts_a_monotone_curve():
+    curve = lambda a: 5.0 + 0.02 * a**1.5  # noqa: E731 - a known increasing curve
+    value = critical._solve_accuracy(curve, 30.0, upper_m=10_000)
+    assert value == pytest.approx((25.0 / 0.02) ** (2 / 3), rel=1e-4)
+    assert critical._solve_accuracy(curve, 4.0, upper_m=10_000) is None  # below the floor
+    assert critical._solve_accuracy(curve, 1e9, upper_m=10_000) is None  # beyond the bracket
