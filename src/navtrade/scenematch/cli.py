@@ -1,0 +1,127 @@
+"""``navtrade sm``: train and evaluate the scene matchers.
+
+Importing this module needs only typer: torch and OpenCV are imported inside the commands, so the
+core CLI can mount it (``app.add_typer(sm_app, name="sm")``) whether or not the ``vision`` extra is
+installed. Bad input exits with status 2 and one line naming the option.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(help="Scene matching: train and evaluate matchers", no_args_is_help=True,
+                  add_completion=False, pretty_exceptions_enable=False)
+
+MATCHERS = ("net", "orb", "sift")
+PAIR_SETS = ("easy", "hard", "landsat")
+PNP_METHODS = ("epnp", "epnp+lm", "sqpnp")
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def _need_vision() -> None:
+    try:
+        import cv2  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as err:
+        _fail(f"`navtrade sm` needs the vision extra (pip install 'navtrade[vision]'): {err}")
+
+
+@app.command()
+def train(
+    config: Annotated[Optional[Path], typer.Option("--config", help="Training TOML (see docs/scenematch.md).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Checkpoint to write (and resume from).")] = Path("sm_ckpt.pt"),
+    iterations: Annotated[Optional[int], typer.Option("--iterations", help="Training iterations (overrides the config).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed (overrides the config).")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from --out if it exists.")] = False,
+    threads: Annotated[Optional[int], typer.Option("--threads", help="torch threads (overrides the config).")] = None,
+    ship: Annotated[Optional[Path], typer.Option("--ship", help="Also write an optimizer-free copy here, with its manifest.")] = None,
+) -> None:
+    """Train the affine-regression network on synthetic warps of the training regions."""
+    if config is not None and not config.is_file():
+        _fail(f"--config: no such file: {config}")
+    if iterations is not None and iterations < 1:
+        _fail(f"--iterations: must be >= 1, got {iterations}")
+    if threads is not None and threads < 1:
+        _fail(f"--threads: must be >= 1, got {threads}")
+    if out.exists() and not resume:
+        _fail(f"--out: {out} exists; pass --resume to continue it or choose another path")
+    _need_vision()
+    from navtrade.scenematch.train import TrainConfig, write_manifest
+    from navtrade.scenematch.train import train as run_train
+
+    try:
+        cfg = TrainConfig.from_toml(config, iterations=iterations, seed=seed, threads=threads)
+    except (ValueError, TypeError) as err:
+        _fail(f"--config: {err}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    manifest = run_train(cfg, out, resume=resume, progress=sys.stderr.isatty())
+    if ship is not None:
+        manifest = write_manifest(out, ship)
+    typer.echo(json.dumps({"checkpoint": str(ship or out), "iterations_done": manifest["iterations_done"],
+                           "train_time_s": round(manifest["train_time_s"], 1),
+                           "test_metrics_single_pass": manifest["test_metrics_single_pass"]}, indent=2))
+
+
+@app.command("eval")
+def eval_(
+    matcher: Annotated[str, typer.Option("--matcher", help="net | orb | sift")] = "net",
+    checkpoint: Annotated[Optional[Path], typer.Option("--checkpoint", help="Network checkpoint (default: the shipped one).")] = None,
+    pairs: Annotated[str, typer.Option("--pairs", help="easy | hard | landsat")] = "easy",
+    out: Annotated[Path, typer.Option("--out", help="Folder for eval.json and eval.md.")] = Path("sm_eval"),
+    pnp: Annotated[str, typer.Option("--pnp", help="epnp | epnp+lm | sqpnp")] = "sqpnp",
+    limit: Annotated[Optional[int], typer.Option("--limit", "--n-pairs", help="Evaluate only the first N pairs.")] = None,
+    passes: Annotated[int, typer.Option("--passes", help="Network passes (iterative refinement).")] = 2,
+    json_out: Annotated[bool, typer.Option("--json", help="Print eval.json on stdout.")] = False,
+) -> None:
+    """Evaluate a matcher: grid RMSE (px), position after PnP (m), time (ms), SM error model."""
+    if matcher not in MATCHERS:
+        _fail(f"--matcher: {matcher!r} is not one of {', '.join(MATCHERS)}")
+    if pairs not in PAIR_SETS:
+        _fail(f"--pairs: {pairs!r} is not one of {', '.join(PAIR_SETS)}")
+    if pnp not in PNP_METHODS:
+        _fail(f"--pnp: {pnp!r} is not one of {', '.join(PNP_METHODS)}")
+    if limit is not None and limit < 1:
+        _fail(f"--limit: must be >= 1, got {limit}")
+    if passes < 1:
+        _fail(f"--passes: must be >= 1, got {passes}")
+    if checkpoint is not None and not checkpoint.is_file():
+        _fail(f"--checkpoint: no such file: {checkpoint}")
+    if matcher == "net":
+        _need_vision()
+    else:
+        try:
+            import cv2  # noqa: F401
+        except ImportError as err:
+            _fail(f"--matcher {matcher} needs OpenCV (pip install 'navtrade[vision]'): {err}")
+    from navtrade.scenematch.evaluate import evaluate, write
+    from navtrade.scenematch.matchers import DEFAULT_CHECKPOINT
+
+    if matcher == "net" and checkpoint is None and not DEFAULT_CHECKPOINT.is_file():
+        _fail(f"--checkpoint: the shipped checkpoint {DEFAULT_CHECKPOINT} is missing; pass one")
+    try:
+        report = evaluate(matcher, pairs, checkpoint, pnp, limit, passes)
+    except (KeyError, RuntimeError) as err:  # e.g. a checkpoint of another format
+        _fail(f"--checkpoint: cannot use {checkpoint}: {err}")
+    j, m = write(report, out)
+    if json_out:
+        typer.echo(json.dumps(report, indent=2))
+    else:
+        typer.echo(m.read_text())
+        typer.echo(f"wrote {j} and {m}")
+
+
+def main() -> None:  # pragma: no cover - `python -m navtrade.scenematch.cli`
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
