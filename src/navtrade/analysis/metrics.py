@@ -33,13 +33,14 @@ class RunStats:
     @classmethod
     def from_errors(cls, errors_n: np.ndarray) -> "RunStats":
         """From position errors of shape (runs, samples, >=2), m."""
-        horizontal = errors_n[..., :2]
-        norm = np.hypot(horizontal[..., 0], horizontal[..., 1])
+        x, y = errors_n[..., 0], errors_n[..., 1]
+        square = x * x + y * y
+        norm = np.sqrt(square)
         return cls(
             mean_norm=norm.mean(axis=1),
-            mean_abs_x=np.abs(horizontal[..., 0]).mean(axis=1),
-            mean_abs_y=np.abs(horizontal[..., 1]).mean(axis=1),
-            mean_sq=(norm**2).mean(axis=1),
+            mean_abs_x=np.abs(x).mean(axis=1),
+            mean_abs_y=np.abs(y).mean(axis=1),
+            mean_sq=square.mean(axis=1),
             max_norm=norm.max(axis=1),
             final_norm=norm[:, -1],
         )

@@ -5,7 +5,6 @@ matrices per IMU sample); inside a chunk everything is vectorized over runs.
 """
 
 import json
-from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from functools import lru_cache
 
@@ -13,6 +12,7 @@ import numpy as np
 import xarray as xr
 
 from navtrade import __version__, ins, trajectory
+from navtrade._cache import ArrayCache
 from navtrade.analysis.metrics import RunStats, summarize
 from navtrade.config import Scenario
 from navtrade.fusion import models
@@ -62,8 +62,7 @@ def ins_key(scenario: Scenario) -> str:
     return json.dumps({k: data[k] for k in ("trajectory", "imu", "ins", "montecarlo")}, sort_keys=True)
 
 
-_INS_CACHE: OrderedDict[tuple, np.ndarray] = OrderedDict()
-_INS_CACHE_BYTES = 256 * 2**20
+_INS_CACHE = ArrayCache(256 * 2**20)
 
 
 def ins_position_errors(scenario: Scenario, runs: np.ndarray) -> np.ndarray:
@@ -72,16 +71,7 @@ def ins_position_errors(scenario: Scenario, runs: np.ndarray) -> np.ndarray:
     Cached (a few hundred MB at most): root finding and sweeps over SM or filter
     settings evaluate the same INS many times.
     """
-    key = (ins_key(scenario), tuple(runs))
-    if key in _INS_CACHE:
-        _INS_CACHE.move_to_end(key)
-        return _INS_CACHE[key]
-    errors = _ins_position_errors(scenario, runs)
-    errors.flags.writeable = False
-    _INS_CACHE[key] = errors
-    while sum(a.nbytes for a in _INS_CACHE.values()) > _INS_CACHE_BYTES and len(_INS_CACHE) > 1:
-        _INS_CACHE.popitem(last=False)
-    return errors
+    return _INS_CACHE.get((ins_key(scenario), tuple(runs)), lambda: _ins_position_errors(scenario, runs))
 
 
 def _ins_position_errors(scenario: Scenario, runs: np.ndarray) -> np.ndarray:
@@ -96,8 +86,8 @@ def _ins_position_errors(scenario: Scenario, runs: np.ndarray) -> np.ndarray:
 def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarray | None = None) -> np.ndarray:
     """Navigation position errors of the scenario's fusion model, m, NED, (runs, samples, 3).
 
-    ``ins_errors_n`` may pass free-INS errors already computed for these runs
-    (sweeps reuse them across cells that differ only in SM or filter settings).
+    ``ins_errors_n`` may pass this scenario's free-INS errors already computed for
+    these runs (sweeps reuse them across cells that differ only in SM or filter settings).
     """
     if scenario.fusion.model == "eskf":
         from navtrade.fusion import eskf
@@ -106,7 +96,7 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
         return eskf.position_errors(scenario, truth_of(scenario), gyro, accel, runs)
     if ins_errors_n is None:
         ins_errors_n = ins_position_errors(scenario, runs)
-    return models.fuse(scenario, ins_errors_n, runs)
+    return models.fuse(scenario, ins_errors_n, runs, inputs_key=ins_key(scenario))
 
 
 def run_stats(scenario: Scenario, progress: Progress | None = None) -> RunStats:

@@ -97,7 +97,7 @@ def estimate(
     Parameters
     ----------
     observations : ndarray, shape (runs, axes, epochs), m.
-    samples : number of output samples (epochs at sample ``(j + 1) * stride``).
+    samples : number of output samples (epoch j at sample ``(j + 1) * stride``).
     gate_sigma : reject an observation whose innovation exceeds this many sigma.
 
     Returns
@@ -118,9 +118,11 @@ def estimate(
             innovation = np.where(np.abs(innovation) <= gate_sigma * np.sqrt(seq.innovation_var[j]), innovation, 0.0)
         x = x + innovation[..., None] * seq.gains[j]
         posterior[:, :, j] = x
-    out = np.zeros((runs, axes, samples))
-    span = posterior @ seq.extrapolation.T  # (runs, axes, epochs, stride)
-    flat = span.reshape(runs, axes, epochs * stride)
-    stop = min(samples, stride + epochs * stride)
-    out[:, :, stride:stop] = flat[:, :, : stop - stride]
-    return out
+    # position i samples after an epoch: sum_k extrapolation[i, k] x_k, written in place
+    out = np.empty((runs, axes, max(samples, stride + epochs * stride)))
+    out[:, :, :stride] = 0.0
+    span = out[:, :, stride : stride + epochs * stride].reshape(runs, axes, epochs, stride)
+    np.multiply(posterior[..., None, 0], seq.extrapolation[:, 0], out=span)
+    for k in range(1, n):
+        span += posterior[..., None, k] * seq.extrapolation[:, k]
+    return out[:, :, :samples]

@@ -15,10 +15,12 @@ estimates the error and the fused error is ``e_ins - estimate``.
                 1's output from the SM fixes.
 """
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
 
+from navtrade._cache import ArrayCache
 from navtrade.config import Scenario
 from navtrade.fusion.linear import AxisFilter, estimate, gain_sequence
 from navtrade.sensors import scene_matching, visual_odometry
@@ -64,27 +66,55 @@ def _apply(
     spec: AxisFilter, scenario: Scenario, epochs: Epochs, errors: np.ndarray, fix_errors: np.ndarray, gate_sigma: float | None = None
 ) -> np.ndarray:
     """``errors - estimate`` for errors (runs, samples, axes), fix errors (runs, epochs, axes)."""
-    runs, samples, _ = errors.shape
-    out = errors.copy()
+    samples = errors.shape[1]
     if len(epochs.indices) == 0:
-        return out
+        return errors.copy()
     seq = gain_sequence(spec, scenario.trajectory.step_s, epochs.stride, len(epochs.indices))
     z = np.moveaxis(errors[:, epochs.indices] - fix_errors, 1, 2)
-    out -= np.moveaxis(estimate(seq, z, samples, epochs.stride, gate_sigma), 1, 2)
-    return out
+    return errors - np.moveaxis(estimate(seq, z, samples, epochs.stride, gate_sigma), 1, 2)
 
 
 def _sm_fix_errors(scenario: Scenario, epochs: Epochs, samples: int, runs: np.ndarray) -> np.ndarray:
     return scene_matching.sm_errors(scenario.sm, epochs.indices, samples, scenario.montecarlo.seed, runs)
 
 
-def fuse(scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray) -> np.ndarray:
+_STAGE1 = ArrayCache(256 * 2**20)
+
+
+def vo_stage(scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray, inputs_key: str | None = None) -> np.ndarray:
+    """Errors after filter 1 of the cascade (INS + VO, baro vertical), (runs, samples, 3), m.
+
+    ``inputs_key`` names the INS errors passed (see ``montecarlo.ins_key``); with it
+    the result is cached, since it does not depend on the SM settings sweeps vary.
+    """
+
+    def compute() -> np.ndarray:
+        samples = ins_errors_n.shape[1]
+        vo = vo_epochs(scenario, samples)
+        seed = scenario.montecarlo.seed
+        vo_err = visual_odometry.vo_errors(scenario.vo, len(vo.indices), seed, runs)[:, 1:]
+        baro_err = visual_odometry.baro_errors(scenario.baro, len(vo.indices), seed, runs)[:, 1:, None]
+        stage1 = np.empty_like(ins_errors_n)
+        stage1[..., :2] = _apply(vo_filter(scenario), scenario, vo, ins_errors_n[..., :2], vo_err)
+        stage1[..., 2:] = _apply(vo_filter(scenario, vertical=True), scenario, vo, ins_errors_n[..., 2:], baro_err)
+        return stage1
+
+    if inputs_key is None:
+        return compute()
+    data = scenario.to_dict()
+    fusion = {k: v for k, v in data["fusion"].items() if k.startswith(("vo_", "initial_"))}
+    key = (inputs_key, tuple(runs), json.dumps([data["vo"], data["baro"], fusion], sort_keys=True))
+    return _STAGE1.get(key, compute)
+
+
+def fuse(scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray, inputs_key: str | None = None) -> np.ndarray:
     """Fused position errors of ``scenario.fusion.model`` (not ``eskf``).
 
     Parameters
     ----------
     ins_errors_n : ndarray, shape (runs, samples, 3), m, NED free-INS position errors.
     runs : run indices (they key the random draws).
+    inputs_key : what determines ``ins_errors_n`` (enables caching the VO stage).
 
     Returns
     -------
@@ -103,13 +133,7 @@ def fuse(scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray) -> np.n
         )
         return out
     if model == "vn+mems+sm":
-        vo = vo_epochs(scenario, samples)
-        seed = scenario.montecarlo.seed
-        vo_err = visual_odometry.vo_errors(scenario.vo, len(vo.indices), seed, runs)[:, 1:]
-        baro_err = visual_odometry.baro_errors(scenario.baro, len(vo.indices), seed, runs)[:, 1:, None]
-        stage1 = np.empty_like(ins_errors_n)
-        stage1[..., :2] = _apply(vo_filter(scenario), scenario, vo, ins_errors_n[..., :2], vo_err)
-        stage1[..., 2:] = _apply(vo_filter(scenario, vertical=True), scenario, vo, ins_errors_n[..., 2:], baro_err)
+        stage1 = vo_stage(scenario, ins_errors_n, runs, inputs_key)
         out = stage1.copy()
         out[..., :2] = _apply(
             sm_stage_filter(scenario), scenario, sm, stage1[..., :2], _sm_fix_errors(scenario, sm, samples, runs), gate

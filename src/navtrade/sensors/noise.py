@@ -10,6 +10,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from navtrade._cache import ArrayCache
+
 STREAMS = {
     "imu_bias": 0,
     "gyro_walk": 1,
@@ -28,6 +30,9 @@ def generator(seed: int, stream: str, run: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], run))))
 
 
+_DRAWS = ArrayCache(256 * 2**20)
+
+
 def draw(
     seed: int,
     stream: str,
@@ -35,10 +40,15 @@ def draw(
     shape: tuple[int, ...],
     kind: str = "uniform",
 ) -> np.ndarray:
-    """Stacked draws of shape ``(len(runs), *shape)``.
+    """Stacked draws of shape ``(len(runs), *shape)``, read-only (cached: sweep cells share them).
 
     ``kind`` is ``uniform`` (on [0, 1), the paper's rand) or ``normal`` (N(0, 1)).
     """
+    key = (seed, stream, tuple(int(r) for r in runs), tuple(shape), kind)
+    return _DRAWS.get(key, lambda: _draw(seed, stream, runs, shape, kind))
+
+
+def _draw(seed: int, stream: str, runs: Sequence[int], shape: tuple[int, ...], kind: str) -> np.ndarray:
     sample: Callable[[np.random.Generator], np.ndarray] = {
         "uniform": lambda g: g.random(shape),
         "normal": lambda g: g.standard_normal(shape),
