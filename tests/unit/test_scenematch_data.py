@@ -47,3 +47,16 @@ def test_geotransform_of_rgbn():
     assert sc.gsd_m == 5.0 and sc.epsg == 32618
     # centre of pixel (0, 0) is half a pixel inside the tiepoint corner (792988 E, 2050382 N)
     assert np.allclose(sc.pixel_to_en(np.array([[0.0, 0.0]])), [[792990.5, 2050379.5]])
+
+
+def test_augmented_pair_keeps_the_true_affine():
+    rng = np.random.default_rng(4)
+    reg = data.REGIONS["rgbn_train"]
+    inner = np.s_[40:88, 40:88]
+    for _ in range(4):
+        A = data.random_affine(rng, 128)
+        view = data.random_view(rng, reg, 128)
+        ref, img = data.make_pair(reg, (0, 0), A, "red", "red", 128, None, None, view)
+        back = cv2.warpAffine(ref, A, (128, 128), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        # both are resampled (bilinear) once more than in the plain case: correlation > 0.97
+        assert np.corrcoef(back[inner].ravel(), img[inner].ravel())[0, 1] > 0.97

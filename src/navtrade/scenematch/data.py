@@ -111,6 +111,7 @@ class RadiometricRanges:
     noise_sigma: float = 0.02  # maximum std of additive Gaussian noise
     blur_sigma_px: float = 1.0  # maximum Gaussian blur std, px
     band_swap_p: float = 0.5  # training: probability that img uses another band than ref
+    nir_share: float = 0.0  # training: share of pairs forced to visible <-> nir (scenes with nir)
 
 
 def random_affine(rng: np.random.Generator, size: int, ranges: WarpRanges = WarpRanges(),
@@ -172,20 +173,46 @@ class PairSet:
                        self.bands[:n], self.name)
 
 
+def random_view(rng: np.random.Generator, region: Region, size: int, zoom: tuple[float, float] = (0.8, 1.25)
+                ) -> np.ndarray:
+    """Training augmentation: a ``(2, 3)`` map crop px -> region px made of one of the 8 flips /
+    quarter turns and a zoom, centred at a random region point (the true ``A`` is unchanged)."""
+    D = np.eye(2)
+    if rng.uniform() < 0.5:
+        D = np.diag([-1.0, 1.0])
+    D = np.linalg.matrix_power(np.array([[0.0, -1.0], [1.0, 0.0]]), int(rng.integers(4))) @ D
+    z = float(np.exp(rng.uniform(*np.log(zoom))))
+    W, H = region.x1 - region.x0, region.y1 - region.y0
+    half = z * size / 2
+    p = np.array([rng.uniform(half, max(half, W - half)), rng.uniform(half, max(half, H - half))])
+    M = z * D
+    c = np.full(2, (size - 1) / 2.0)
+    return np.c_[M, p - M @ c]
+
+
 def make_pair(region: Region, corner: tuple[int, int], A: np.ndarray, band_ref: str, band_img: str,
-              size: int, rng: np.random.Generator | None, radio: RadiometricRanges | None) -> tuple[np.ndarray, np.ndarray]:
-    """Reference crop at ``corner`` (region px) and the real-time image warped by ``A``."""
+              size: int, rng: np.random.Generator | None, radio: RadiometricRanges | None,
+              view: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Reference crop at ``corner`` (region px) and the real-time image warped by ``A``.
+
+    With ``view`` (crop px -> region px, :func:`random_view`) the reference is resampled through
+    it and the image through ``view o A``; ``corner`` is then ignored.
+    """
     import cv2
 
     sc = load_scene(region.scene)
     sub_ref = sc.band(band_ref)[region.y0:region.y1, region.x0:region.x1]
     sub_img = sub_ref if band_img == band_ref else sc.band(band_img)[region.y0:region.y1, region.x0:region.x1]
-    cx, cy = corner
-    ref = np.ascontiguousarray(sub_ref[cy:cy + size, cx:cx + size])
-    A_full = A.copy()
-    A_full[:, 2] += (cx, cy)
-    img = cv2.warpAffine(sub_img, A_full, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                         borderMode=cv2.BORDER_REFLECT)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    if view is None:
+        cx, cy = corner
+        ref = np.ascontiguousarray(sub_ref[cy:cy + size, cx:cx + size])
+        A_full = A.copy()
+        A_full[:, 2] += (cx, cy)
+    else:
+        ref = cv2.warpAffine(sub_ref, view, (size, size), flags=flags, borderMode=cv2.BORDER_REFLECT)
+        A_full = np.c_[view[:, :2] @ A[:, :2], view[:, :2] @ A[:, 2] + view[:, 2]]  # view o A
+    img = cv2.warpAffine(sub_img, A_full, (size, size), flags=flags, borderMode=cv2.BORDER_REFLECT)
     if radio is not None and rng is not None:
         img = radiometric(img, rng, radio)
     return ref.astype(np.float32), img.astype(np.float32)
@@ -193,11 +220,13 @@ def make_pair(region: Region, corner: tuple[int, int], A: np.ndarray, band_ref: 
 
 def sample_pairs(region_name: str, n: int, rng: np.random.Generator, size: int = 128,
                  warp: WarpRanges = WarpRanges(), radio: RadiometricRanges | None = RadiometricRanges(),
-                 bands: tuple[str, str] | None = None, strength: float = 1.0, name: str = "") -> PairSet:
+                 bands: tuple[str, str] | None = None, strength: float = 1.0, name: str = "",
+                 augment: bool = False) -> PairSet:
     """``n`` random pairs from one region.
 
     ``bands=None`` draws the band pairing per pair (training): the reference is a random band or
     the visible mean, and with probability ``radio.band_swap_p`` the image uses another band.
+    ``augment`` resamples each pair through :func:`random_view` (flips, quarter turns, zoom).
     """
     reg = REGIONS[region_name]
     sc = load_scene(reg.scene)
@@ -209,7 +238,12 @@ def sample_pairs(region_name: str, n: int, rng: np.random.Generator, size: int =
     corners = np.empty((n, 2))
     used = []
     for k in range(n):
-        if bands is None:
+        if bands is None and radio is not None and "nir" in sc.bands and rng.uniform() < radio.nir_share:
+            vis = ["gray", *VISIBLE[reg.scene]]
+            br, bi = vis[rng.integers(len(vis))], "nir"
+            if rng.uniform() < 0.5:
+                br, bi = bi, br
+        elif bands is None:
             br = choices[rng.integers(len(choices))]
             bi = br
             if radio is not None and rng.uniform() < radio.band_swap_p:
@@ -219,7 +253,8 @@ def sample_pairs(region_name: str, n: int, rng: np.random.Generator, size: int =
             br, bi = bands
         A = random_affine(rng, size, warp, strength)
         corner = (int(rng.integers(0, W - size + 1)), int(rng.integers(0, H - size + 1)))
-        refs[k], imgs[k] = make_pair(reg, corner, A, br, bi, size, rng, radio)
+        view = random_view(rng, reg, size) if augment else None
+        refs[k], imgs[k] = make_pair(reg, corner, A, br, bi, size, rng, radio, view)
         As[k] = A
         corners[k] = (corner[0] + reg.x0, corner[1] + reg.y0)
         used.append((br, bi))
@@ -234,7 +269,11 @@ PAIR_SETS: dict[str, tuple[str, tuple[str, str], int, int]] = {
     "hard": ("rgbn_test", ("gray", "nir"), 1002, 200),
     # cross-band on Landsat 8 at 30 m: reference red (B4), real-time image blue (B2)
     "landsat": ("l8_test", ("b4", "b2"), 1003, 200),
+    # validation sets from the training regions (for choosing among checkpoints, never the test)
+    "val_easy": ("rgbn_train", ("gray", "gray"), 2001, 100),
+    "val_hard": ("rgbn_train", ("gray", "nir"), 2002, 100),
 }
+TEST_SETS = ("easy", "hard", "landsat")
 
 
 def test_pairs(kind: str, n: int | None = None, size: int = 128) -> PairSet:
@@ -248,10 +287,11 @@ def test_pairs(kind: str, n: int | None = None, size: int = 128) -> PairSet:
 
 def train_batch(rng: np.random.Generator, batch: int, size: int = 128, warp: WarpRanges = WarpRanges(),
                 radio: RadiometricRanges = RadiometricRanges(), strength: float = 1.0,
-                weights: tuple[float, ...] = (0.5, 0.5)) -> PairSet:
+                weights: tuple[float, ...] = (0.5, 0.5), augment: bool = False) -> PairSet:
     """A training batch drawn from the training regions only (``TRAIN_REGIONS``)."""
     counts = rng.multinomial(batch, weights)
-    parts = [sample_pairs(r, int(c), rng, size, warp, radio, None, strength) for r, c in zip(TRAIN_REGIONS, counts) if c]
+    parts = [sample_pairs(r, int(c), rng, size, warp, radio, None, strength, augment=augment)
+             for r, c in zip(TRAIN_REGIONS, counts) if c]
     return PairSet(np.concatenate([p.ref for p in parts]), np.concatenate([p.img for p in parts]),
                    np.concatenate([p.A for p in parts]), np.concatenate([p.corner_px for p in parts]),
                    "+".join(p.scene for p in parts), sum((p.bands for p in parts), []), "train")

@@ -41,6 +41,11 @@ class TrainConfig:
     checkpoint_every: int = 50
     eval_every: int = 250
     eval_pairs: int = 48
+    fine_share: float = 0.0  # share of each batch drawn at ``fine_strength`` (residuals of pass 2)
+    fine_strength: float = 0.3
+    region_weights: tuple[float, float] = (0.5, 0.5)  # rgbn_train, l8_train
+    augment: bool = False  # flips, quarter turns and zoom of the training regions (data.random_view)
+    init_from: str | None = None  # start from these weights (a fine-tuning phase); ignored on resume
     warp: smdata.WarpRanges = field(default_factory=smdata.WarpRanges)
     radiometric: smdata.RadiometricRanges = field(default_factory=smdata.RadiometricRanges)
 
@@ -53,6 +58,8 @@ class TrainConfig:
             raise ValueError(f"unknown keys in {path}: {sorted(unknown)}")
         if "warp" in raw:
             raw["warp"] = smdata.WarpRanges(**raw["warp"])
+        if "region_weights" in raw:
+            raw["region_weights"] = tuple(raw["region_weights"])
         if "radiometric" in raw:
             r = dict(raw["radiometric"])
             for k in ("gain", "gamma"):
@@ -82,6 +89,18 @@ def strength_at(cfg: TrainConfig, it: int) -> float:
     return min(1.0, 0.3 + 0.7 * it / ramp)
 
 
+def _batch(cfg: TrainConfig, rng: np.random.Generator, size: int, it: int) -> smdata.PairSet:
+    n_fine = int(round(cfg.fine_share * cfg.batch))
+    w = cfg.region_weights
+    b = smdata.train_batch(rng, cfg.batch - n_fine, size, cfg.warp, cfg.radiometric, strength_at(cfg, it), w, cfg.augment)
+    if n_fine:
+        f = smdata.train_batch(rng, n_fine, size, cfg.warp, cfg.radiometric, cfg.fine_strength, w, cfg.augment)
+        b = smdata.PairSet(np.concatenate([b.ref, f.ref]), np.concatenate([b.img, f.img]),
+                           np.concatenate([b.A, f.A]), np.concatenate([b.corner_px, f.corner_px]),
+                           b.scene, b.bands + f.bands, "train")
+    return b
+
+
 def _save_atomic(obj: dict, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
@@ -106,7 +125,7 @@ def quick_eval(net: AffineMatcherNet, n: int) -> dict:
     net.eval()
     out = {}
     S = net.cfg.image_size
-    for kind in smdata.PAIR_SETS:
+    for kind in smdata.PAIR_SETS:  # test sets and the validation sets from the training regions
         p = smdata.test_pairs(kind, n, S)
         th = net(torch.from_numpy(p.ref[:, None]), torch.from_numpy(p.img[:, None]))
         r = grid_rmse(th, torch.from_numpy(px_to_theta(p.A, S)).float(), S).numpy()
@@ -136,6 +155,8 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, progress: bool = Tr
             opt.load_state_dict(ck["optimizer"])
         start, history, evals = ck["iteration"], ck["history"], ck.get("evals", [])
         elapsed0 = ck.get("train_time_s", 0.0)
+    elif cfg.init_from:
+        net.load_state_dict(torch.load(cfg.init_from, map_location="cpu", weights_only=False)["state_dict"])
     net.train()
     t0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -164,7 +185,7 @@ def train(cfg: TrainConfig, out: Path, resume: bool = False, progress: bool = Tr
         end = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
         for it in range(start, end):
             rng = np.random.default_rng([cfg.seed, it])
-            b = smdata.train_batch(rng, cfg.batch, S, cfg.warp, cfg.radiometric, strength_at(cfg, it))
+            b = _batch(cfg, rng, S, it)
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, it)
             theta_true = torch.from_numpy(px_to_theta(b.A, S)).float()
