@@ -158,20 +158,44 @@ def sweep(
     seed: SeedOpt = None,
     set_: SetOpt = None,
     sm_from: SmFromOpt = None,
-    out: Annotated[Path, typer.Option("--out", help="Result: .nc (netCDF) or .zarr (Zarr store).")] = ...,
+    out: Annotated[Path, typer.Option("--out", help="Result: .nc (netCDF) or .zarr (Zarr store, resumable).")] = ...,
     json_: JsonOpt = False,
+    executor: Annotated[str, typer.Option("--executor", help="local (in-process) | dask (dask.distributed).")] = "local",
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="dask scheduler tcp://HOST:PORT; default: an embedded LocalCluster.")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Worker processes of the embedded LocalCluster (default: CPU count).")] = None,
+    yes: Annotated[bool, typer.Option("--yes", help="Run a grid whose estimated cost exceeds the limit (30 min on one core).")] = False,
+    chunk_s: Annotated[float, typer.Option("--chunk-s", hidden=True, help="Target seconds per chunk.")] = 2.0,
 ) -> None:
     """Monte Carlo metrics over a grid of scenario keys and fusion models."""
+    from navtrade.experiments import executors
     from navtrade.experiments import sweep as sweeps
 
     with user_errors():
         if not str(out).endswith((".nc", ".zarr")):
             raise ScenarioError(f"--out {out}: must end in .nc (netCDF) or .zarr (Zarr store)")
+        if executor not in executors.EXECUTORS:
+            raise ScenarioError(f"--executor {executor!r}: must be one of {', '.join(executors.EXECUTORS)}")
+        if executor == "local" and (scheduler is not None or workers is not None):
+            raise ScenarioError("--scheduler/--workers: only with --executor dask")
+        if workers is not None and (workers < 1 or scheduler is not None):
+            raise ScenarioError(f"--workers {workers}: must be >= 1, and only for the embedded cluster (no --scheduler)")
         base = scenario_from_options(scenario, preset, set_, runs, seed, sm_from=sm_from)
-        grid = sweeps.build_grid(base, sweeps.parse_vary(vary), model)
-    with progress_bar("sweep", sweeps.total_work(grid), enabled=not json_) as advance:
-        ds = sweeps.run_sweep(grid, progress=advance)
-    sweeps.write(ds, out)
+        axes = sweeps.parse_vary(vary)
+        cells = executors.grid_cells(axes, model)
+        if cells > executors.CONFIRM_ABOVE_CELLS and not yes:
+            raise ScenarioError(f"sweep: {cells} cells, more than {executors.CONFIRM_ABOVE_CELLS}: add --yes to run it")
+        grid = sweeps.build_grid(base, axes, model)
+        estimate_s = executors.estimate_s(executors.plan(grid, chunk_s))
+        if estimate_s > executors.CONFIRM_ABOVE_S and not yes:
+            raise ScenarioError(
+                f"sweep: {len(grid.cells)} cells x runs = {sweeps.total_work(grid)} run-cells, estimated "
+                f"{estimate_s / 60:.0f} min on one core (limit {executors.CONFIRM_ABOVE_S / 60:.0f} min): add --yes to run it"
+            )
+        with progress_bar("sweep cells", len(grid.cells), enabled=not json_) as advance:
+            ds = executors.run(grid, out, executor, scheduler, workers, chunk_s, progress=advance,
+                               log=lambda line: stderr.print(line, highlight=False, soft_wrap=True))
+    if str(out).endswith(".nc"):
+        sweeps.write(ds, out)
     if json_:
         summary = {
             "out": str(out),

@@ -34,8 +34,13 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
+MAX_STEPS = 10**7  # output (and IMU) samples of a flight; also bounds intervals in steps
+
+
 def _is_multiple(value: float, step: float) -> bool:
     ratio = value / step
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:  # beyond it a multiple cannot be checked or run
+        return False
     return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
 
 
@@ -62,8 +67,12 @@ class Trajectory(_Strict):
             if not _is_multiple(phase.duration_s, self.step_s):
                 raise ValueError(
                     f"trajectory.phases.{i}.duration_s = {phase.duration_s}: must be a "
-                    f"positive multiple of trajectory.step_s = {self.step_s}"
+                    f"positive multiple of trajectory.step_s = {self.step_s} (at most {MAX_STEPS} steps)"
                 )
+        if self.duration_s / self.step_s > MAX_STEPS * (1 + 1e-9):
+            raise ValueError(
+                f"trajectory: {self.duration_s} s at step_s = {self.step_s} is more than {MAX_STEPS} samples"
+            )
         return self
 
     @property
@@ -169,13 +178,16 @@ class Scenario(_Strict):
         for key, value in checks.items():
             if not _is_multiple(value, step):
                 raise ValueError(
-                    f"{key} = {value}: must be a positive multiple of trajectory.step_s = {step}"
+                    f"{key} = {value}: must be a positive multiple of trajectory.step_s = {step} "
+                    f"(at most {MAX_STEPS} steps)"
                 )
         samples = self.imu.rate_hz * step
-        if abs(samples - round(samples)) > 1e-9 * samples or round(samples) < 1:
+        if abs(samples - round(samples)) > 1e-9 * samples or round(samples) < 1 or (
+            self.imu.rate_hz * self.trajectory.duration_s > MAX_STEPS * (1 + 1e-9)
+        ):
             raise ValueError(
                 f"imu.rate_hz = {self.imu.rate_hz}: rate_hz * trajectory.step_s must be a "
-                f"whole number >= 1 (step {step} s)"
+                f"whole number >= 1 (step {step} s) and the flight at most {MAX_STEPS} IMU samples"
             )
         return self
 
@@ -240,7 +252,7 @@ def _child(node: Any, part: str, path: str) -> Any:
 
 
 def _list_index(node: list, part: str, path: str) -> int:
-    if not part.isdigit() or int(part) >= len(node):
+    if not (part.isascii() and part.isdigit()) or int(part) >= len(node):
         raise ScenarioError(f"{path}: list index must be 0..{len(node) - 1}, got {part!r}")
     return int(part)
 
@@ -249,7 +261,7 @@ def parse_value(text: str) -> Any:
     """A ``--set`` value: a TOML value (number, bool, list, quoted string) or a bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         return text
 
 
@@ -333,9 +345,14 @@ def load_scenario(
             user = tomllib.loads(Path(path).read_text())
         except OSError as err:
             raise ScenarioError(f"scenario file {path}: cannot be read ({err.strerror})") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ScenarioError(f"scenario file {path}: invalid TOML ({err})") from None
-        data = _deep_merge(data, {"name": Path(path).stem} | user)
+        except UnicodeDecodeError as err:
+            raise ScenarioError(f"scenario file {path}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+        except (tomllib.TOMLDecodeError, RecursionError) as err:
+            raise ScenarioError(f"scenario file {path}: invalid TOML ({err or 'nested too deeply'})") from None
+        try:
+            data = _deep_merge(data, {"name": Path(path).stem} | user)
+        except RecursionError:
+            raise ScenarioError(f"scenario file {path}: tables nested too deeply") from None
     layered: dict[str, Any] = {}
     if sm_from is not None:
         step = validate(data).trajectory.step_s

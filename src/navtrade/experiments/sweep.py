@@ -7,6 +7,7 @@ free-INS computation per chunk of runs; only per-run statistics are kept, never
 
 from __future__ import annotations
 
+import decimal
 import itertools
 import json
 import math
@@ -22,6 +23,7 @@ from navtrade.config import FUSION_MODELS, Scenario, ScenarioError, parse_value
 from navtrade.experiments import montecarlo as mc
 
 MAX_GRID_VALUES = 100_000
+MAX_GRID_CELLS = 1_000_000  # each cell holds a validated Scenario (~12 kB): refuse before building
 
 
 def parse_spec(key: str, spec: str) -> list:
@@ -42,15 +44,31 @@ def parse_spec(key: str, spec: str) -> list:
             raise ScenarioError(f"--vary {key}={spec}: a range is start:stop:step with finite numbers")
         if step <= 0 or stop < start:
             raise ScenarioError(f"--vary {key}={spec}: a range needs step > 0 and stop >= start")
-        count = math.floor((stop - start) / step + 1e-9) + 1
-        if count > MAX_GRID_VALUES:
-            raise ScenarioError(f"--vary {key}={spec}: {count} values, more than the {MAX_GRID_VALUES} allowed")
-        values = [round(start + i * step, 12) for i in range(count)]
-        return [int(v) if v.is_integer() and all(float(p).is_integer() for p in parts) else v for v in values]
+        # exact decimal arithmetic on the numbers as written: 0:0.3:0.1 is 0, 0.1, 0.2, 0.3
+        start_d, stop_d, step_d = (decimal.Decimal(p.strip()) for p in parts)
+        ratio = (stop_d - start_d) / step_d
+        if not ratio < MAX_GRID_VALUES:
+            raise ScenarioError(f"--vary {key}={spec}: more than the {MAX_GRID_VALUES} values allowed")
+        values = [float(start_d + i * step_d) for i in range(int(ratio) + 1)]
+        integral = all(d == d.to_integral_value() for d in (start_d, step_d))
+        values = [int(v) if integral and abs(v) < 2**53 else v for v in values]
+        _no_repeats(key, spec, values, " (the step is below the numbers' float precision)")
+        return values
     values = [parse_value(v.strip()) for v in spec.split(",")]
     if len(values) > MAX_GRID_VALUES:
         raise ScenarioError(f"--vary {key}: {len(values)} values, more than the {MAX_GRID_VALUES} allowed")
+    _no_repeats(key, spec, values)
     return values
+
+
+def _no_repeats(key: str, spec: str, values: list, hint: str = "") -> None:
+    """A grid axis must not hold a value twice (1 and 1.0 are the same cell)."""
+    seen = set()
+    for v in values:
+        mark = ("bool", v) if isinstance(v, bool) else v if isinstance(v, (int, float)) else (type(v).__name__, repr(v))
+        if mark in seen:
+            raise ScenarioError(f"--vary {key}={spec}: value {v!r} appears twice{hint}")
+        seen.add(mark)
 
 
 def parse_vary(items: Sequence[str] | None) -> dict[str, list]:
@@ -99,6 +117,9 @@ def build_grid(base: Scenario, axes: dict[str, list], models: Sequence[str] | No
     for model in models:
         if model not in FUSION_MODELS:
             raise ScenarioError(f"--model {model!r}: must be one of {', '.join(FUSION_MODELS)}")
+    count = math.prod(len(v) for v in axes.values()) * len(models)
+    if count > MAX_GRID_CELLS:
+        raise ScenarioError(f"--vary: {count} cells, more than the {MAX_GRID_CELLS} a sweep allows")
     cells = []
     for combo in itertools.product(*(range(len(v)) for v in axes.values())):
         overrides = {key: axes[key][i] for key, i in zip(axes, combo)}
