@@ -5,6 +5,7 @@ tolerances are set from the MC standard error (asserted) plus what lincov neglec
 (the non-Gaussian shape of the uniform SM error), each justified where it is used.
 """
 
+import dataclasses
 import math
 import time
 import warnings
@@ -94,15 +95,34 @@ def test_uniform_vs_gaussian_mean_abs_ratio():
     assert norm == pytest.approx(1.0575, abs=0.004)
 
 
+def test_uniform_folded_mean_closed_form():
+    rng = np.random.default_rng(3)
+    for mu, h, sigma in [(0.0, 1.0, 0.0), (0.3, 1.0, 0.2), (-1.0, 3.0, 1.0), (5.0, 1.0, 0.0)]:
+        x = np.abs(mu + h * rng.uniform(-1, 1, 1_000_000) + sigma * rng.standard_normal(1_000_000))
+        got = lincov._uniform_folded_mean(np.array(mu), np.array(h), np.array(sigma))
+        assert abs(got - x.mean()) < 4 * x.std() / 1000
+
+
 @pytest.mark.slow
-def test_uniform_noise_dominated_cell_is_within_the_bound(paper):
-    """Pure SM noise through the near-reset filter 2: lincov (Gaussian) is low by about the
-    2-D bound (5.75 %); with Gaussian SM errors the same cell agrees to the MC se."""
+def test_uniform_noise_dominated_cell(paper):
+    """Pure SM noise through the near-reset filter 2 (output ~ the latest fix): a Gaussian
+    treatment is low by about the 2-D bound (5.75 %); lincov integrates the latest fix's
+    uniform error exactly and agrees with MC; with Gaussian SM errors, so does the
+    Gaussian treatment."""
     base = {"imu.grade": 0.0, "vo.error_m": 0.0}
     uniform = cell(paper, "vn+mems+sm", 10.0, **base)
-    gaussian = cell(paper, "vn+mems+sm", 10.0, **base, **{"sm.distribution": "gaussian"})
-    ratio = lincov.evaluate(uniform)["mean_error_m"] / mc(uniform)["mean_error_m"]
+    ref = mc(uniform)
+    mom = lincov.moments(uniform)
+    gaussian_only = lincov.metrics_from_moments(dataclasses.replace(mom, uniform_halfwidth_m=None), std=False)
+    ratio = gaussian_only["mean_error_m"] / ref["mean_error_m"]
     assert 1 - 0.0575 - 0.015 < ratio < 1 - 0.0575 + 0.015  # 1.5 %: MC se 0.2 % and averaging of fixes
+    ratio_x = gaussian_only["mean_error_x_m"] / ref["mean_error_x_m"]
+    assert 1 / 1.0854 - 0.015 < ratio_x < 1 / 1.0854 + 0.015  # per axis: the 8.5 % bound
+    # with the uniform fix integrated: MC se (0.2 %) + the older fixes still treated as Gaussian
+    got = lincov.metrics_from_moments(mom, std=False)
+    for key in ("mean_error_m", "mean_error_x_m", "mean_error_y_m"):
+        assert got[key] == pytest.approx(ref[key], rel=0.01), key
+    gaussian = cell(paper, "vn+mems+sm", 10.0, **base, **{"sm.distribution": "gaussian"})
     g = mc(gaussian)
     assert abs(lincov.evaluate(gaussian)["mean_error_m"] - g["mean_error_m"]) < 3 * g["se_mean_error_m"]
 
@@ -118,13 +138,14 @@ def test_agrees_with_monte_carlo_on_the_paper_preset(paper, model, interval_s):
     ref = mc(scenario)
     got = lincov.evaluate(scenario)
     assert ref["se_mean_error_m"] / ref["mean_error_m"] < 0.005
-    # 2 %: lincov is exact for Gaussian inputs (test below); what is left is the uniform
-    # SM error's shape (measured <= 1.6 %, at T = 10 s where SM noise matters most) and
-    # the MC se (<= 0.5 %)
+    # 2 % (the issue's bound): lincov is exact for Gaussian inputs (test below) and
+    # integrates the latest uniform SM fix exactly; what is left is the shape of older
+    # fixes (<= 1 % even with pure SM noise) and the MC se (<= 0.5 %). Measured: <= 0.4 %.
     for key in ("mean_error_m", "mean_error_x_m", "mean_error_y_m", "rms_error_m"):
         assert got[key] == pytest.approx(ref[key], rel=0.02), key
-    # one sample, no averaging over time: MC se ~1-2 %, plus the uniform shape
-    assert got["final_error_m"] == pytest.approx(ref["final_error_m"], rel=0.05)
+    # one sample, no averaging over time: MC se ~ 0.5 / sqrt(300) ~ 3 %, and the cells share
+    # their random numbers (measured +2.5 to +4.8 %, the same draws in every cell)
+    assert got["final_error_m"] == pytest.approx(ref["final_error_m"], rel=0.08)
     # 15 %: the MC sd itself has se sd / sqrt(2 runs) = 4 %, and lincov leaves out the
     # Hermite orders >= 3 (up to ~10 % low where zero-mean noise dominates)
     assert got["std_error_m"] == pytest.approx(ref["std_error_m"], rel=0.15)
@@ -146,11 +167,12 @@ def test_exact_for_gaussian_sm_errors(paper, model, interval_s):
 @pytest.mark.slow
 @pytest.mark.parametrize("model", ["mems+sm", "vn+mems+sm"])
 def test_uniform_sm_dominated_paper_cells(paper, model):
-    """Where the uniform SM error dominates (SM 200 m every 10 s): within the 2-D bound of
-    5.75 % for one un-averaged uniform fix plus the MC se (0.5 %)."""
+    """Where the uniform SM error dominates (SM 200 m every 10 s): the issue asks for 5 %
+    (a Gaussian treatment can be off by 5.75 % here); measured 0.2-0.3 %."""
     scenario = cell(paper, model, 10.0, **{"sm.accuracy_m": 200.0})
     ref = mc(scenario)
-    assert lincov.evaluate(scenario)["mean_error_m"] == pytest.approx(ref["mean_error_m"], rel=0.0625)
+    assert lincov.evaluate(scenario)["mean_error_m"] == pytest.approx(ref["mean_error_m"], rel=0.05)
+    assert lincov.evaluate(scenario, std=False)["mean_error_m"] == pytest.approx(ref["mean_error_m"], rel=0.01)
 
 
 @pytest.mark.slow

@@ -433,6 +433,7 @@ class _EventRecursion:
         self.event_samples = np.asarray(event_samples)
         self.M, self.Q, self.C = M, Q, C
         self.seg = np.searchsorted(self.event_samples, np.arange(samples), side="right") - 1
+        self.latest = np.zeros(samples)
 
     def variance(self) -> np.ndarray:
         """Var of the process at every output sample, (samples,)."""
@@ -518,7 +519,10 @@ def _white_noise(spec: AxisFilter, step_s: float, epochs: models.Epochs, varianc
     Q = variance * K[:, :, None] * K[:, None, :]
     last, off = _offsets(samples, epochs)
     C = np.where((last >= 0)[:, None], -seq.extrapolation[off], 0.0)
-    return _EventRecursion(n, epochs.indices, A, Q, C, samples)
+    rec = _EventRecursion(n, epochs.indices, A, Q, C, samples)
+    # weight of the latest epoch's noise in the output (for the non-Gaussian refinement)
+    rec.latest = np.abs(np.sum(C * K[np.maximum(last, 0)], axis=1))
+    return rec
 
 
 def _vo_noise(scenario: Scenario, samples: int, sm: models.Epochs) -> _EventRecursion:
@@ -598,6 +602,9 @@ class Moments:
         on x and y (each adds ``variance()`` to both horizontal diagonal entries).
     nonlinearity : measured relative second-order INS term (0 when exact).
     correlation_s : shortest correlation time of the fused error (the SM interval), s.
+    uniform_halfwidth_m : (samples,) half-width h(t) of the latest SM fix's uniform error
+        in each horizontal axis of the output (0: not uniform); the metrics integrate
+        over it exactly instead of treating it as Gaussian (see docs/lincov.md).
     """
 
     time_s: np.ndarray
@@ -607,6 +614,7 @@ class Moments:
     recursions: tuple
     nonlinearity: float
     correlation_s: float = math.inf
+    uniform_halfwidth_m: np.ndarray | None = None
 
 
 def _check(scenario: Scenario) -> None:
@@ -683,7 +691,10 @@ def moments(scenario: Scenario) -> Moments:
     cov[:, 2, 2] = vertical_var  # INS rows (all of them, before truncation) + baro
     time_s = np.arange(samples) * step
     corr = scenario.sm.interval_s if model != "mems" else math.inf
-    return Moments(time_s, mean, cov, rows, tuple(recursions), nonlin, corr)
+    uniform = None
+    if model != "mems" and scenario.sm.distribution == "uniform" and scenario.sm.outlier_probability == 0:
+        uniform = 0.5 * scenario.sm.accuracy_m * recursions[0].latest
+    return Moments(time_s, mean, cov, rows, tuple(recursions), nonlin, corr, uniform)
 
 
 _STD_GRID = 307  # time points of the second-order term, at least (odd: little aliasing)
@@ -729,6 +740,66 @@ def _std_of_time_mean(mom: Moments, grad: np.ndarray) -> float:
     return math.sqrt(max(var + second, 0.0))
 
 
+_U_NODES = 8
+_U_X, _U_W = np.polynomial.legendre.leggauss(_U_NODES)
+_U_W = _U_W / 2.0  # expectation over U uniform on [-1, 1]
+_U_MIN_SHARE = 0.02  # refine where the uniform fix carries >= 2 % of the variance ...
+_U_MAX_RATIO = 8.0  # ... and the mean is within 8 sigma (else the shape does not matter)
+
+
+def _refined_norms(m: np.ndarray, P: np.ndarray, h: np.ndarray | None):
+    """E|e| and E|e_x|, E|e_y| per sample, with the latest uniform SM fix integrated exactly.
+
+    e = m + h (U_x, U_y) + G, U uniform on [-1, 1], G ~ N(0, P - h^2/3 I): an 8 x 8
+    Gauss-Legendre rule over (U_x, U_y) of the Rice mean gives the correction to the
+    Gaussian value (where it matters); per axis, the folded normal over 8 nodes.
+    """
+    norm, grad = expected_norm(m, P, gradient=True)
+    ex = folded_normal_mean(m[:, 0], np.sqrt(np.maximum(P[:, 0, 0], 0)))
+    ey = folded_normal_mean(m[:, 1], np.sqrt(np.maximum(P[:, 1, 1], 0)))
+    if h is None:
+        return norm, grad, ex, ey
+    u_var = h**2 / 3.0
+    tr = P[:, 0, 0] + P[:, 1, 1]
+    lam_min = 0.5 * tr - np.hypot(0.5 * (P[:, 0, 0] - P[:, 1, 1]), P[:, 0, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pick = (u_var > _U_MIN_SHARE * lam_min) & (np.hypot(m[:, 0], m[:, 1]) < _U_MAX_RATIO * np.sqrt(tr))
+    idx = np.nonzero(pick & (h > 0))[0]
+    if len(idx) == 0:
+        return norm, grad, ex, ey
+    rest = P[idx] - u_var[idx, None, None] * np.eye(2)
+    rest[:, 0, 0] = np.maximum(rest[:, 0, 0], 0.0)
+    rest[:, 1, 1] = np.maximum(rest[:, 1, 1], 0.0)
+    hx = h[idx, None] * _U_X[None, :]  # (n, nodes)
+    # the correction uniform - Gaussian (same variance) with both at the mean variance per
+    # axis (isotropic Rice means): the anisotropy of P then cancels to first order
+    sig2 = 0.5 * tr[idx]
+    sig_rest = np.sqrt(np.maximum(sig2 - u_var[idx], 1e-300))[:, None, None]
+    cx = m[idx, 0, None, None] + hx[:, :, None]
+    cy = m[idx, 1, None, None] + hx[:, None, :]
+    uniform_part = np.einsum("nij,i,j->n", rice_mean(np.hypot(cx, cy), sig_rest)[0], _U_W, _U_W)
+    gaussian_part = rice_mean(np.hypot(m[idx, 0], m[idx, 1]), np.sqrt(sig2))[0]
+    norm = norm.copy()
+    norm[idx] += uniform_part - gaussian_part
+    for axis, out in ((0, ex), (1, ey)):
+        out[idx] = _uniform_folded_mean(m[idx, axis], h[idx], np.sqrt(rest[:, axis, axis]))
+    return norm, grad, ex, ey
+
+
+def _uniform_folded_mean(mu: np.ndarray, h: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """E|mu + h U + sigma Z|, U uniform on [-1, 1], Z ~ N(0, 1): exact, (G(mu+h) - G(mu-h)) / 2h
+    with G' = the folded-normal mean, G(x) = (x^2 + s^2)/2 (2 Phi(x/s) - 1) + x s phi(x/s)."""
+
+    def G(x):
+        safe = np.where(sigma > 0, sigma, 1.0)
+        r = x / safe
+        erf_r = 1.0 - erfc(r / math.sqrt(2))
+        smooth = 0.5 * (x**2 + sigma**2) * erf_r + x * sigma * np.exp(-0.5 * r**2) / math.sqrt(2 * math.pi)
+        return np.where(sigma > 0, smooth, 0.5 * x * np.abs(x))
+
+    return (G(mu + h) - G(mu - h)) / (2 * h)
+
+
 def metrics_from_moments(mom: Moments, std: bool = True) -> dict[str, float]:
     """The Monte Carlo metric keys from per-sample moments (se_* are 0: no sampling).
 
@@ -736,12 +807,10 @@ def metrics_from_moments(mom: Moments, std: bool = True) -> dict[str, float]:
     """
     m = mom.mean_n[:, :2]
     P = mom.cov_n[:, :2, :2]
-    norm, grad = expected_norm(m, P, gradient=True)
+    norm, grad, ex, ey = _refined_norms(m, P, mom.uniform_halfwidth_m)
     tr = P[:, 0, 0] + P[:, 1, 1]
     det = P[:, 0, 0] * P[:, 1, 1] - P[:, 0, 1] ** 2
     lam_max = 0.5 * tr + np.sqrt(np.maximum(0.25 * tr**2 - det, 0.0))
-    ex = folded_normal_mean(m[:, 0], np.sqrt(np.maximum(P[:, 0, 0], 0)))
-    ey = folded_normal_mean(m[:, 1], np.sqrt(np.maximum(P[:, 1, 1], 0)))
     return {
         "mean_error_m": float(norm.mean()),
         "mean_error_x_m": float(ex.mean()),
