@@ -282,6 +282,6 @@ def run(
 
         if executor == "local":
             run_local(grid, todo, on_result)
-        else:
+        elif todo:
             run_dask(grid, todo, on_result, scheduler=scheduler, workers=workers)
         return store.finish(chunks)

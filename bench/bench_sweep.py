@@ -1,0 +1,103 @@
+"""Sweep throughput and driver memory: `local` vs a 2-worker dask LocalCluster.
+
+Grid A: the paper flight (1000 s, 10 000 samples), SM interval 10:400:10 (40 values)
+x 2 models (mems+sm, vn+mems+sm) x 250 runs = 20 000 run-cells (80 cells).
+Grid B: the same x sm.accuracy_m 10,30,50,100 = 80 000 run-cells (320 cells).
+
+Each configuration runs in a fresh process writing a Zarr store (results stream to
+it chunk by chunk); that process is the driver, and its peak RSS
+(``resource.getrusage``) is reported with its RSS after imports. With dask the
+simulation runs in the worker processes, so the driver's peak is its bookkeeping
+only; with local it also holds the INS cache (bounded at 256 MB).
+
+Usage: ``python bench/bench_sweep.py [--quick]`` (--quick: grid A only).
+"""
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+GRIDS = {
+    "A": ["sm.interval_s=10:400:10"],
+    "B": ["sm.interval_s=10:400:10", "sm.accuracy_m=10,30,50,100"],
+}
+MODELS = ["mems+sm", "vn+mems+sm"]
+RUNS = 250
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def current_rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def one(executor: str, grid_name: str) -> dict:
+    """Run one configuration in this process; return its figures."""
+    import navtrade
+    from navtrade.experiments import executors
+    from navtrade.experiments.sweep import build_grid, parse_vary, total_work
+
+    if executor == "dask":
+        import distributed  # noqa: F401  (import cost outside the timing, like navtrade's)
+    base = navtrade.load_scenario(overrides={"montecarlo.runs": RUNS})
+    grid = build_grid(base, parse_vary(GRIDS[grid_name]), MODELS)
+    chunks = executors.plan(grid)
+    rss_start = current_rss_mb()
+    with tempfile.TemporaryDirectory() as folder:
+        t = time.perf_counter()
+        ds = executors.run(grid, out=Path(folder) / "bench.zarr", executor=executor,
+                           workers=2 if executor == "dask" else None)
+        wall = time.perf_counter() - t
+    assert int(ds.mean_error_m.notnull().sum()) == len(grid.cells)
+    return {
+        "executor": executor, "grid": grid_name, "cells": len(grid.cells), "run_cells": total_work(grid),
+        "chunks": len(chunks), "estimate_s": round(executors.estimate_s(chunks), 1), "wall_s": round(wall, 2),
+        "rss_after_imports_mb": round(rss_start, 1), "peak_rss_mb": round(peak_rss_mb(), 1),
+    }
+
+
+def main() -> None:
+    grids = ["A"] if "--quick" in sys.argv else ["A", "B"]
+    print(f"{os.cpu_count()} CPUs, load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    rows = []
+    for grid_name in grids:
+        for executor in ("local", "dask"):
+            result = subprocess.run([sys.executable, __file__, "--one", executor, grid_name],
+                                    capture_output=True, text=True, check=False)
+            if result.returncode != 0:
+                print(f"{executor} {grid_name}: failed\n{result.stderr[-2000:]}")
+                continue
+            rows.append(json.loads(result.stdout.strip().splitlines()[-1]))
+            print(json.dumps(rows[-1]), flush=True)
+    print()
+    print(f"{'grid':4} {'executor':8} {'cells':>6} {'run-cells':>9} {'chunks':>6} {'est s':>7} {'wall s':>7} "
+          f"{'run-cells/s':>11} {'RSS0 MB':>8} {'peak MB':>8}")
+    for r in rows:
+        print(f"{r['grid']:4} {r['executor']:8} {r['cells']:6d} {r['run_cells']:9d} {r['chunks']:6d} {r['estimate_s']:7.1f} "
+              f"{r['wall_s']:7.2f} {r['run_cells'] / r['wall_s']:11.0f} {r['rss_after_imports_mb']:8.1f} {r['peak_rss_mb']:8.1f}")
+    print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())} (other processes share these cores)")
+    by = {(r["grid"], r["executor"]): r for r in rows}
+    for g in grids:
+        if (g, "local") in by and (g, "dask") in by:
+            ratio = by[(g, "dask")]["wall_s"] / by[(g, "local")]["wall_s"]
+            print(f"grid {g}: dask (2 workers, cluster start included) / local wall time = {ratio:.2f}")
+    for executor in ("local", "dask"):
+        if ("A", executor) in by and ("B", executor) in by:
+            a, b = by[("A", executor)], by[("B", executor)]
+            print(f"{executor}: driver peak RSS {a['peak_rss_mb']} MB at {a['cells']} cells, "
+                  f"{b['peak_rss_mb']} MB at {b['cells']} cells")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 4 and sys.argv[1] == "--one":
+        print(json.dumps(one(sys.argv[2], sys.argv[3])))
+    else:
+        main()
