@@ -352,11 +352,17 @@ def _stage1(scenario: Scenario, rows: np.ndarray, vo_mean: np.ndarray | None) ->
 
 
 @lru_cache(maxsize=16)
-def _stage1_basis(scenario_json: str):
-    """Filter-1 output of the IMU-noise basis (depends on no IMU term but its rate)."""
+def _basis(scenario_json: str):
+    """The IMU-noise basis before the SM stage (after filter 1 for ``vn+mems+sm``),
+    compressed per sensor: it depends on no IMU term but the rate, so grades share it."""
     scenario = Scenario.model_validate_json(scenario_json)
     g, a = _noise_basis(scenario.trajectory.model_dump_json(), scenario.imu.rate_hz, scenario.ins.mechanization)
-    return _stage1(scenario, g, None), _stage1(scenario, a, None)
+    if scenario.fusion.model == "vn+mems+sm":
+        g, a = _stage1(scenario, g, None), _stage1(scenario, a, None)
+    g, a = _compress(g), _compress(a)
+    for array in (g, a):
+        array.flags.writeable = False
+    return g, a
 
 
 def _vo_mean(scenario: Scenario, epochs: int) -> np.ndarray:
@@ -394,16 +400,16 @@ def _pre_sm(scenario_json: str):
     tj = scenario.trajectory.model_dump_json()
     mean, bias_rows, nonlin = _ins_moments(tj, scenario.imu.model_dump_json(), scenario.ins.mechanization)
     sg, sa, _, _ = _noise_sigmas(scenario.imu)
+    samples = mean.shape[0]
+    vo = models.vo_epochs(scenario, samples)
     if scenario.fusion.model == "vn+mems+sm":
-        samples = mean.shape[0]
-        vo = models.vo_epochs(scenario, samples)
         mean = _stage1(scenario, mean[None], _vo_mean(scenario, len(vo.indices)))[0]
         bias_rows = _stage1(scenario, bias_rows, None)
-        g, a = _stage1_basis(_normalized(scenario, keep_imu=False))
-    else:
-        g, a = _noise_basis(tj, scenario.imu.rate_hz, scenario.ins.mechanization)
+    g, a = _basis(_normalized(scenario, keep_imu=False))
     parts = [bias_rows] + ([sg * g] if sg > 0 else []) + ([sa * a] if sa > 0 else [])
-    rows = _compress(np.concatenate(parts))
+    rows = np.concatenate(parts)
+    energy = np.sum(rows[..., :2] ** 2, axis=(1, 2))
+    rows = rows[np.argsort(energy)[::-1]]  # strongest first, for the truncation in moments()
     vertical = np.zeros(mean.shape[0])
     if scenario.fusion.model == "vn+mems+sm":  # baro noise through the vertical filter 1
         step = scenario.trajectory.step_s
@@ -743,8 +749,8 @@ def _std_of_time_mean(mom: Moments, grad: np.ndarray) -> float:
 _U_NODES = 8
 _U_X, _U_W = np.polynomial.legendre.leggauss(_U_NODES)
 _U_W = _U_W / 2.0  # expectation over U uniform on [-1, 1]
-_U_MIN_SHARE = 0.02  # refine where the uniform fix carries >= 2 % of the variance ...
-_U_MAX_RATIO = 8.0  # ... and the mean is within 8 sigma (else the shape does not matter)
+_U_MIN_SHARE = 0.05  # refine where the uniform fix carries >= 5 % of the variance ...
+_U_MAX_RATIO = 5.0  # ... and the mean is within 5 sigma (beyond, the change is < 1e-5)
 
 
 def _refined_norms(m: np.ndarray, P: np.ndarray, h: np.ndarray | None):
