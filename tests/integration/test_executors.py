@@ -88,7 +88,7 @@ def test_dask_unreachable_scheduler_is_a_clear_error(grid, monkeypatch):
 
 def test_local_and_two_worker_localcluster_identical(grid, reference):
     pytest.importorskip("distributed")
-    ds = executors.run(grid, executor="dask", workers=2, target_s=0.002)
+    ds = executors.run(grid, executor="dask", workers=2, target_s=0.02)
     xr.testing.assert_identical(ds, reference)
 
 

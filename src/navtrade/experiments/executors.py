@@ -41,6 +41,7 @@ CONFIRM_ABOVE_CELLS = 100_000  # ... and so does one above this many cells (chec
 INS_S_PER_IMU_SAMPLE = 1.1e-6
 FUSION_S_PER_SAMPLE = {"mems": 3e-9, "mems+sm": 6e-8, "vn+mems+sm": 1.8e-7}
 ESKF_S_PER_IMU_SAMPLE = 4.5e-6
+CELL_OVERHEAD_S = 1e-3  # per cell and chunk (set-up, draws of the fix samples, statistics)
 CONNECT_TIMEOUT_S = 15  # to an existing --scheduler
 FIELDS = tuple(RunStats.__dataclass_fields__)
 
@@ -75,12 +76,13 @@ def run_cost_s(scenario: Scenario) -> tuple[float, float]:
 def plan(grid: Grid, target_s: float = TARGET_CHUNK_S) -> list[Chunk]:
     """Chunks of ``grid``: cells sharing free-INS inputs x run ranges, ~``target_s`` each.
 
-    Per group of cells with the same free-INS inputs, the runs are cut into equal
-    ranges whose INS plus one cell's fusion fits the target; per range the cells are
-    packed into batches whose fusion fits the target. The INS of a range is computed
-    once per process and cached (:func:`montecarlo.ins_position_errors`), so only the
-    first chunk of a range pays for it (it may take up to twice the target). Chunks
-    are ordered range by range. Deterministic in (grid, target_s).
+    A chunk costs ``runs x (INS + its cells' fusion) + cells x CELL_OVERHEAD_S``. Per
+    group of cells with the same free-INS inputs, preferably all cells go into every
+    chunk and the runs are cut into equal ranges that fit the target: the INS of a
+    run is then computed exactly once, whatever the executor. Only when even a few
+    runs of all cells exceed the target are the cells split into batches, with
+    ranges wide enough to amortize the per-cell overhead and narrow enough to keep
+    the repeated INS share small. Deterministic in (grid, target_s).
     """
     if not (target_s > 0 and math.isfinite(target_s)):
         raise ScenarioError(f"chunk target = {target_s}: must be a finite number of seconds > 0")
@@ -93,22 +95,31 @@ def plan(grid: Grid, target_s: float = TARGET_CHUNK_S) -> list[Chunk]:
         costs = [run_cost_s(grid.cells[i].scenario) for i in members]
         ins_s = max(c[0] for c in costs)
         fusion_of = {i: c[1] for i, c in zip(members, costs)}
-        per_run = ins_s + max(fusion_of.values())
-        ranges = 1 if runs * per_run <= target_s else math.ceil(runs / max(1, int(target_s // per_run)))
-        width = math.ceil(runs / ranges)
-        batches: list[list[int]] = [[]]
-        batch_s = 0.0
-        for i, (_, fusion_s) in zip(members, costs):
-            if batches[-1] and batch_s + fusion_s * width > target_s:
-                batches.append([])
-                batch_s = 0.0
-            batches[-1].append(i)
-            batch_s += fusion_s * width
+        fusion_s = sum(fusion_of.values())
+        overhead_s = len(members) * CELL_OVERHEAD_S
+        # batched width: per-cell overhead <= 10 % of a cell's work, repeated INS <= 10 % of a chunk
+        mean_fusion = max(fusion_s / len(members), 1e-12)
+        narrow = max(1, int(0.1 * target_s / ins_s)) if ins_s > 0 else runs
+        batched_width = min(runs, max(1, min(math.ceil(10 * CELL_OVERHEAD_S / mean_fusion), narrow)))
+        whole_width = int((target_s - overhead_s) / (ins_s + fusion_s)) if target_s > overhead_s else 0
+        if whole_width >= min(runs, batched_width):
+            width, batches = min(runs, whole_width), [members]
+        else:
+            width, batches = batched_width, [[]]
+            room = target_s - width * ins_s
+            used = 0.0
+            for i in members:
+                need = CELL_OVERHEAD_S + width * fusion_of[i]
+                if batches[-1] and used + need > room:
+                    batches.append([])
+                    used = 0.0
+                batches[-1].append(i)
+                used += need
+        width = math.ceil(runs / math.ceil(runs / width))  # equal ranges
         for start in range(0, runs, width):
             stop = min(start + width, runs)
-            for b, batch in enumerate(batches):
-                fusion = sum(fusion_of[i] for i in batch)
-                cost = (stop - start) * (fusion + (ins_s if b == 0 else 0.0))
+            for batch in batches:
+                cost = (stop - start) * (ins_s + sum(fusion_of[i] for i in batch)) + len(batch) * CELL_OVERHEAD_S
                 chunks.append(Chunk(len(chunks), tuple(batch), start, stop, cost))
     return chunks
 
