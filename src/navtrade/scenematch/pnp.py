@@ -94,8 +94,9 @@ def project(world_pts: np.ndarray, C_w: np.ndarray, R_cw: np.ndarray, K: np.ndar
 
 
 def nadir_rotation(yaw_rad: float, roll_rad: float = 0.0, pitch_rad: float = 0.0) -> np.ndarray:
-    """``R_cw`` of a camera looking down, image x at ``yaw_rad`` from east (counter-clockwise),
-    then tilted by small roll (about camera y... x) and pitch angles (rad)."""
+    """``R_cw`` of a camera looking down with image x at ``yaw_rad`` from east (counter-clockwise
+    seen from above), then tilted by ``roll_rad`` about the camera x axis and ``pitch_rad`` about
+    its y axis."""
     cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
     Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])  # rotates the world about U
     base = np.diag([1.0, -1.0, -1.0])  # nadir, image x east, image y south
