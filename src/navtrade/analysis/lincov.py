@@ -95,6 +95,7 @@ _GL_U, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_WX  # Gauss-Legendre on [0, 1]
 
 _GH_Z, _GH_W = np.polynomial.hermite_e.hermegauss(12)
 _GH_W = _GH_W / _GH_W.sum()
+_FAR_RATIO = 100.0  # |m| / sigma_max above which the two-term expansion is used
 _ISOTROPIC = 0.5  # sqrt(lam_max - lam_min) / sqrt(lam_min) below which the Rice path is used
 
 
@@ -142,11 +143,21 @@ def expected_norm(mean: np.ndarray, cov: np.ndarray, gradient: bool = False):
     diff = np.hypot(0.5 * (P[:, 0, 0] - P[:, 1, 1]), P[:, 0, 1])
     lam_min = np.maximum(0.5 * tr - diff, 0.0)
     excess = 2.0 * diff  # lam_max - lam_min
-    iso = (lam_min > 0) & (excess <= _ISOTROPIC**2 * lam_min)
+    mn = np.hypot(m[:, 0], m[:, 1])
+    lam_max = lam_min + excess
+    # mean >> sigma: E|X| = |m| + sigma_perp^2 / (2 |m|) + O(sigma^4 / |m|^3), relative error < 1e-8
+    far = mn > _FAR_RATIO * np.sqrt(lam_max)
+    iso = (lam_min > 0) & (excess <= _ISOTROPIC**2 * lam_min) & ~far
     exact = iso & (excess <= 1e-8 * lam_min)  # isotropic to 1e-8: the Rice mean at the mean variance
     iso &= ~exact
     value = np.empty(len(m))
     grad = np.empty((len(m), 2))
+    if far.any():
+        u = m[far] / mn[far, None]
+        perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
+        s_perp = np.einsum("ni,nij,nj->n", perp, P[far], perp)
+        value[far] = mn[far] + 0.5 * s_perp / mn[far]
+        grad[far] = u
     if exact.any():
         nu = np.hypot(m[exact, 0], m[exact, 1])
         v, slope = rice_mean(nu, np.sqrt(0.5 * tr[exact]))
@@ -162,7 +173,7 @@ def expected_norm(mean: np.ndarray, cov: np.ndarray, gradient: bool = False):
         value[iso] = v @ _GH_W
         unit = c / np.where(nu > 0, nu, 1.0)[..., None]
         grad[iso] = np.einsum("nk,nkj->nj", slope * _GH_W, unit)
-    rest = ~(iso | exact)
+    rest = ~(iso | exact | far)
     if rest.any():
         value[rest], grad[rest] = _expected_norm_angular(m[rest], P[rest])
     if gradient:
@@ -359,10 +370,16 @@ def _basis(scenario_json: str):
     g, a = _noise_basis(scenario.trajectory.model_dump_json(), scenario.imu.rate_hz, scenario.ins.mechanization)
     if scenario.fusion.model == "vn+mems+sm":
         g, a = _stage1(scenario, g, None), _stage1(scenario, a, None)
-    g, a = _compress(g), _compress(a)
-    for array in (g, a):
-        array.flags.writeable = False
-    return g, a
+    out = []
+    for rows in (_compress(g), _compress(a)):
+        energy = np.sum(rows[..., :2] ** 2, axis=(1, 2))
+        order = np.argsort(energy)[::-1]
+        t_rows = np.ascontiguousarray(rows[order].transpose(1, 0, 2))  # (samples, k, 3), strongest first
+        vertical = np.sum(t_rows[..., 2] ** 2, axis=1)
+        for array in (t_rows, energy, vertical):
+            array.flags.writeable = False
+        out.append((t_rows, energy[order], vertical))
+    return tuple(out)
 
 
 def _vo_mean(scenario: Scenario, epochs: int) -> np.ndarray:
@@ -405,22 +422,47 @@ def _pre_sm(scenario_json: str):
     if scenario.fusion.model == "vn+mems+sm":
         mean = _stage1(scenario, mean[None], _vo_mean(scenario, len(vo.indices)))[0]
         bias_rows = _stage1(scenario, bias_rows, None)
-    g, a = _basis(_normalized(scenario, keep_imu=False))
-    parts = [bias_rows] + ([sg * g] if sg > 0 else []) + ([sa * a] if sa > 0 else [])
-    rows = np.concatenate(parts)
-    energy = np.sum(rows[..., :2] ** 2, axis=(1, 2))
-    rows = rows[np.argsort(energy)[::-1]]  # strongest first, for the truncation in moments()
-    vertical = np.zeros(mean.shape[0])
+    bias_t = np.ascontiguousarray(bias_rows.transpose(1, 0, 2))
+    parts = [(bias_t, 1.0, np.sum(bias_rows[..., :2] ** 2, axis=(1, 2)), np.sum(bias_t[..., 2] ** 2, axis=1))]
+    (g, g_energy, g_vert), (a, a_energy, a_vert) = _basis(_normalized(scenario, keep_imu=False))
+    if sg > 0:
+        parts.append((g, sg, sg**2 * g_energy, sg**2 * g_vert))
+    if sa > 0:
+        parts.append((a, sa, sa**2 * a_energy, sa**2 * a_vert))
+    vertical = sum((p[3] for p in parts), np.zeros(samples))  # rows: all of them (SM stage is horizontal)
     if scenario.fusion.model == "vn+mems+sm":  # baro noise through the vertical filter 1
-        step = scenario.trajectory.step_s
-        spec = models.vo_filter(scenario, vertical=True)
-        vertical = _white_noise(spec, step, vo, scenario.baro.noise_m**2, mean.shape[0]).variance()
-    vertical = vertical + np.sum(rows[..., 2] ** 2, axis=0)  # rows: all of it, SM stage is horizontal
-    tail = np.cumsum(np.sum(rows[..., :2] ** 2, axis=(1, 2))[::-1])[::-1]  # energy of rows k..end
-    stack = np.ascontiguousarray(np.concatenate([mean[None], rows]).transpose(1, 0, 2))  # (samples, 1 + k, 3)
-    for array in (stack, vertical, tail):
-        array.flags.writeable = False
-    return stack, vertical, tail, nonlin
+        vertical = vertical + _baro_variance(_normalized(scenario, keep_imu=False))
+    mean.flags.writeable = False
+    vertical.flags.writeable = False
+    return mean, tuple(parts), vertical, nonlin
+
+
+@lru_cache(maxsize=16)
+def _baro_variance(scenario_json: str) -> np.ndarray:
+    scenario = Scenario.model_validate_json(scenario_json)
+    samples = round(scenario.trajectory.duration_s / scenario.trajectory.step_s) + 1
+    vo = models.vo_epochs(scenario, samples)
+    spec = models.vo_filter(scenario, vertical=True)
+    out = _white_noise(spec, scenario.trajectory.step_s, vo, scenario.baro.noise_m**2, samples).variance()
+    out.flags.writeable = False
+    return out
+
+
+def _select_rows(parts, samples: int, floor: float | None):
+    """The INS rows as (samples, k, 3), strongest first, dropping a tail of energy < floor."""
+    energy = np.concatenate([p[2] for p in parts])
+    which = np.concatenate([np.full(len(p[2]), i) for i, p in enumerate(parts)])
+    column = np.concatenate([np.arange(len(p[2])) for p in parts])
+    order = np.argsort(energy)[::-1]
+    if floor is not None and floor > 0:
+        tail = np.cumsum(energy[order][::-1])[::-1]  # energy of rows k..end
+        order = order[: int(np.searchsorted(-tail, -floor))]
+    out = np.empty((samples, len(order), 3))
+    for i, (rows, scale, _, _) in enumerate(parts):
+        pick = which[order] == i
+        if pick.any():
+            out[:, np.nonzero(pick)[0]] = rows[:, column[order][pick]] * scale
+    return out
 
 
 # ----------------------------------------------------------------------------- observation-noise recursions
@@ -666,12 +708,13 @@ def moments(scenario: Scenario) -> Moments:
     _check(scenario)
     model = scenario.fusion.model
     step = scenario.trajectory.step_s
-    stack, vertical_var, tail, nonlin = _pre_sm(_normalized(scenario, keep_imu=True))
-    samples = stack.shape[0]
-    mean, rows = stack[:, 0], stack[:, 1:]
+    mean, parts, vertical_var, nonlin = _pre_sm(_normalized(scenario, keep_imu=True))
+    samples = mean.shape[0]
     recursions: list[_EventRecursion] = []
     horizontal = np.zeros(samples)
-    if model != "mems":
+    if model == "mems":
+        rows = _select_rows(parts, samples, None)
+    else:
         sm = models.sm_epochs(scenario, samples)
         spec = models.mems_sm_filter(scenario) if model == "mems+sm" else models.sm_stage_filter(scenario)
         recursions.append(_white_noise(spec, step, sm, _sm_variance(scenario), samples))
@@ -680,15 +723,16 @@ def moments(scenario: Scenario) -> Moments:
         horizontal = sum((r.variance() for r in recursions), horizontal)
         # drop the weakest INS rows whose summed energy, even amplified by the filter
         # (variance gain bound _GAIN_BOUND2), is below _ROW_RTOL of the observation-noise energy
-        floor = _ROW_RTOL * 2.0 * horizontal.sum() / _GAIN_BOUND2
-        k = int(np.searchsorted(-tail, -floor)) if floor > 0 else len(tail)
-        flat = np.ascontiguousarray(stack[:, : k + 1, :2]).reshape(1, samples, 2 * (k + 1))
-        fused = models._apply(spec, scenario, sm, flat, np.zeros((1, len(sm.indices), 2 * (k + 1))))
+        rows = _select_rows(parts, samples, _ROW_RTOL * 2.0 * horizontal.sum() / _GAIN_BOUND2)
+        k = rows.shape[1]
+        flat = np.empty((samples, k + 1, 2))
+        flat[:, 0] = mean[:, :2]
+        flat[:, 1:] = rows[..., :2]
+        fused = models._apply(spec, scenario, sm, flat.reshape(1, samples, 2 * (k + 1)),
+                              np.zeros((1, len(sm.indices), 2 * (k + 1))))
         fused = fused.reshape(samples, k + 1, 2)
-        rows = np.empty((samples, k, 3))
         rows[..., :2] = fused[:, 1:]
-        rows[..., 2] = stack[:, 1 : k + 1, 2]
-        mean = np.concatenate([fused[:, 0], stack[:, 0, 2:]], axis=1)
+        mean = np.concatenate([fused[:, 0], mean[:, 2:]], axis=1)
     cov = np.zeros((samples, 3, 3))
     for i, j in ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1)):
         cov[:, i, j] = cov[:, j, i] = np.sum(rows[..., i] * rows[..., j], axis=1)
