@@ -251,16 +251,32 @@ class Reproducer:
         self._claim("phys", f"real INS: worst mean error up to {self.plan.physical_interval_s[-1]} s (MEMS+SM / VN+MEMS+SM / ESKF)", "-", " / ".join(f"{worst[m]:.0f}" for m in models) + " m", None, "new")
 
     def stability(self) -> None:
-        widths = []
-        for r in getattr(self, "fig7_results", []) + getattr(self, "fig4_results", []):
-            value = r.get("critical_time_s", r.get("critical_accuracy_m"))
-            if value and r["ci_low"] is not None and r["ci_high"] is not None:
-                widths.append(0.5 * (r["ci_high"] - r["ci_low"]) / value)
-        if widths:
-            self.result.notes.append(
-                f"Monte Carlo stability ({self.plan.runs} runs): the 95 % half-width of the critical values is at most "
-                f"{100 * max(widths):.1f} % (median {100 * float(np.median(widths)):.1f} %)."
+        rows = []
+        for figure, key, results in (("7", "critical_time_s", getattr(self, "fig7_results", [])), ("4", "critical_accuracy_m", getattr(self, "fig4_results", []))):
+            for r in results:
+                value = r.get(key)
+                if value and r["ci_low"] is not None and r["ci_high"] is not None:
+                    rows.append((0.5 * (r["ci_high"] - r["ci_low"]) / value, figure, r))
+        if not rows:
+            return
+        stable = sum(w <= 0.05 for w, _, _ in rows)
+        text = (
+            f"Monte Carlo stability ({self.plan.runs} runs): {stable} of {len(rows)} critical values have a 95 % half-width "
+            f"within 5 % (median {100 * float(np.median([w for w, _, _ in rows])):.1f} %)."
+        )
+        worst = sorted(rows, key=lambda row: -row[0])[:3]
+        if worst[0][0] > 0.05:
+            cases = "; ".join(
+                f"Fig. {fig} " + ", ".join(f"{k}={v}" for k, v in r.items() if "." in k or k in ("method", "target_error_m"))
+                + f": {r.get('critical_time_s', r.get('critical_accuracy_m')):.0f} [{r['ci_low']:.0f}, {r['ci_high']:.0f}]"
+                for _, fig, r in worst
             )
+            text += (
+                f" Widest: {cases}. With fixes aligned to the flight plan the MEMS+SM curve is lumpy in the SM time "
+                "(each fix lands at a different point of the turns), so near a tie the crossing jumps between lumps; "
+                "more runs do not remove a deterministic tie."
+            )
+        self.result.notes.append(text)
 
 
 def _growth_exponent(ds: xr.Dataset) -> float:

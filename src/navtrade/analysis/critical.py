@@ -7,8 +7,9 @@ finds it; the interval comes from solving ``mean +- 1.96 se = target``.
 
 Critical SM time (Figs. 6-7): the interval at which VN+MEMS+SM and MEMS+SM have
 the same mean error, the first sign change from VN-worse to VN-better
-(``poly4``: the paper's 4th-order polynomial fits of both curves; ``direct``: the
-difference of the Monte Carlo means, linearly interpolated). Both carry a
+(``direct``: the difference of the Monte Carlo means, linearly interpolated;
+``poly4``: the paper's 4th-order polynomial fits of both curves, over the grid
+points within a factor of 2 of the direct crossing when there is one). Both carry a
 bootstrap interval over runs (runs are resampled jointly across all cells, which
 keeps their pairing under common random numbers).
 """
@@ -83,7 +84,14 @@ class CrossingData:
         cand = self.candidate if runs is None else self.candidate[runs]
         a, b = ref.mean(axis=0), cand.mean(axis=0)
         direct = first_down_crossing(self.interval_s, b - a)
-        return poly4_crossing(self.interval_s, a, b, near=direct), direct
+        window = np.ones(len(a), bool)
+        if direct is not None:
+            # a quartic cannot follow MEMS+SM's growth over a very wide grid: fit the
+            # octave either side of the crossing (the paper fitted its 10-250 s plot)
+            local = (self.interval_s >= direct / 2) & (self.interval_s <= direct * 2)
+            window = local if local.sum() >= 6 else window
+        t = self.interval_s[window]
+        return poly4_crossing(t, a[window], b[window], near=direct), direct
 
 
 def crossing_data(base: Scenario, interval_s: Sequence[float], reference: str = "mems+sm", candidate: str = "vn+mems+sm", progress=None) -> CrossingData:
