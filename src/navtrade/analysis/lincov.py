@@ -5,8 +5,8 @@ linear filters (:mod:`navtrade.fusion.linear`): their true navigation error is a
 linear function of the random inputs plus a deterministic part. This module
 propagates the mean and the covariance of that error once, with no sampling, through
 the very same gain sequences (:func:`navtrade.fusion.linear.gain_sequence`,
-:func:`navtrade.fusion.linear.estimate`) and filter specs (:mod:`navtrade.fusion.models`)
-that the Monte Carlo uses.
+:func:`navtrade.fusion.models._apply`, the per-run filter application of the Monte
+Carlo) and filter specs (:mod:`navtrade.fusion.models`) that the Monte Carlo uses.
 
 Decomposition (inputs are independent, so covariances add):
 
@@ -27,8 +27,9 @@ observation-noise recursions
     noise; their contribution is propagated exactly by a covariance recursion over
     the filter epochs (per axis, identical and independent on x and y).
 
-Non-Gaussian inputs are replaced by Gaussians of the same mean and covariance (the
-paper's uniform SM error: see ``docs/lincov.md`` for how far that can be off).
+Non-Gaussian inputs are replaced by Gaussians of the same mean and covariance, except
+the latest uniform SM fix, whose shape the metrics integrate exactly (see
+``docs/lincov.md`` for how far a Gaussian treatment can be off: up to 8.5 % per axis).
 Metrics follow :mod:`navtrade.analysis.metrics`; see :func:`evaluate` for the two
 that lincov defines differently (``max_error_m``, ``std_error_m``).
 """
@@ -63,7 +64,8 @@ _CHECK_RUNS = 64
 _ROW_RTOL = 1e-6
 _GAIN_BOUND2 = 100.0
 """INS rows are truncated where their energy times this variance gain is under _ROW_RTOL
-of the observation-noise energy (the fixed-gain filters' gains are far below 10)."""
+of the observation-noise energy; the gain is measured on the strongest dropped row at
+run time, and more rows are kept if it is exceeded."""
 _QUAD_NODES = 48
 _TAIL_R = 9.0  # psi(9) ~ 1e-20: beyond |mu/sigma| = 9 the Gaussian correction vanishes
 
@@ -448,20 +450,39 @@ def _baro_variance(scenario_json: str) -> np.ndarray:
     return out
 
 
-def _select_rows(parts, samples: int, floor: float | None):
-    """The INS rows as (samples, k, 3), strongest first, dropping a tail of energy < floor."""
+def _fuse_rows(spec, scenario: Scenario, sm: models.Epochs, mean: np.ndarray, rows: np.ndarray):
+    """The SM stage on the mean (samples, 3) and the rows (samples, k, 3): one batch."""
+    samples, k = rows.shape[:2]
+    flat = np.empty((samples, k + 1, 2))
+    flat[:, 0] = mean[:, :2]
+    flat[:, 1:] = rows[..., :2]
+    fused = models._apply(spec, scenario, sm, flat.reshape(1, samples, 2 * (k + 1)),
+                          np.zeros((1, len(sm.indices), 2 * (k + 1))))
+    fused = fused.reshape(samples, k + 1, 2)
+    out = rows.copy()
+    out[..., :2] = fused[:, 1:]
+    return np.concatenate([fused[:, 0], mean[:, 2:]], axis=1), out
+
+
+def _select_rows(parts, samples: int, floor: float | None, probe: bool = False):
+    """The INS rows as (samples, k, 3), strongest first, dropping a tail of energy < floor
+    (with ``probe``, also the strongest dropped row, (samples, 0 or 1, 3))."""
     energy = np.concatenate([p[2] for p in parts])
     which = np.concatenate([np.full(len(p[2]), i) for i, p in enumerate(parts)])
     column = np.concatenate([np.arange(len(p[2])) for p in parts])
     order = np.argsort(energy)[::-1]
+    keep = len(order)
     if floor is not None and floor > 0:
         tail = np.cumsum(energy[order][::-1])[::-1]  # energy of rows k..end
-        order = order[: int(np.searchsorted(-tail, -floor))]
-    out = np.empty((samples, len(order), 3))
+        keep = int(np.searchsorted(-tail, -floor))
+    chosen = order[: keep + 1] if probe else order[:keep]
+    out = np.empty((samples, len(chosen), 3))
     for i, (rows, scale, _, _) in enumerate(parts):
-        pick = which[order] == i
+        pick = which[chosen] == i
         if pick.any():
-            out[:, np.nonzero(pick)[0]] = rows[:, column[order][pick]] * scale
+            out[:, np.nonzero(pick)[0]] = rows[:, column[chosen][pick]] * scale
+    if probe:
+        return out[:, :keep], out[:, keep:]
     return out
 
 
@@ -722,17 +743,20 @@ def moments(scenario: Scenario) -> Moments:
             recursions.append(_vo_noise(scenario, samples, sm))
         horizontal = sum((r.variance() for r in recursions), horizontal)
         # drop the weakest INS rows whose summed energy, even amplified by the filter
-        # (variance gain bound _GAIN_BOUND2), is below _ROW_RTOL of the observation-noise energy
-        rows = _select_rows(parts, samples, _ROW_RTOL * 2.0 * horizontal.sum() / _GAIN_BOUND2)
-        k = rows.shape[1]
-        flat = np.empty((samples, k + 1, 2))
-        flat[:, 0] = mean[:, :2]
-        flat[:, 1:] = rows[..., :2]
-        fused = models._apply(spec, scenario, sm, flat.reshape(1, samples, 2 * (k + 1)),
-                              np.zeros((1, len(sm.indices), 2 * (k + 1))))
-        fused = fused.reshape(samples, k + 1, 2)
-        rows[..., :2] = fused[:, 1:]
-        mean = np.concatenate([fused[:, 0], mean[:, 2:]], axis=1)
+        # (variance gain bound _GAIN_BOUND2), is below _ROW_RTOL of the observation-noise
+        # energy; the strongest dropped row is filtered too, as a probe of that gain
+        floor = _ROW_RTOL * 2.0 * horizontal.sum() / _GAIN_BOUND2
+        for _ in range(2):
+            rows, probe = _select_rows(parts, samples, floor, probe=True)
+            mean_f, rows_f = _fuse_rows(spec, scenario, sm, mean, np.concatenate([rows, probe], axis=1))
+            if probe.shape[1] == 0:
+                break
+            gain = float(np.sum(rows_f[:, -1, :2] ** 2) / max(np.sum(probe[..., :2] ** 2), 1e-300))
+            if gain <= _GAIN_BOUND2:
+                break
+            floor *= _GAIN_BOUND2 / (10.0 * gain)  # the bound did not hold: keep more rows
+        rows = rows_f[:, : rows.shape[1]]
+        mean = mean_f
     cov = np.zeros((samples, 3, 3))
     for i, j in ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1)):
         cov[:, i, j] = cov[:, j, i] = np.sum(rows[..., i] * rows[..., j], axis=1)
