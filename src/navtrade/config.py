@@ -128,13 +128,19 @@ class Baro(_Strict):
 
 
 class SceneMatching(_Strict):
-    """Absolute horizontal fixes every ``interval_s`` (the paper's T_sm)."""
+    """Absolute horizontal fixes every ``interval_s`` (the paper's T_sm).
+
+    ``phase``: ``aligned`` puts the fixes at k * interval_s (the paper); ``random``
+    draws the first fix per run uniformly in (0, interval_s], so averages do not
+    depend on where the fixes fall relative to the turns.
+    """
 
     interval_s: PositiveS = 100.0
     accuracy_m: NonNegative = 50.0
     distribution: Literal["uniform", "gaussian"] = "uniform"
     outlier_probability: Annotated[float, Field(ge=0, le=1)] = 0.0
     outlier_error_m: NonNegative = 500.0
+    phase: Literal["aligned", "random"] = "aligned"
 
 
 class Fusion(_Strict):

@@ -38,6 +38,9 @@ class Plan:
     fig7_interval_s: list
     physical_interval_s: list
     physical_runs: int
+    random_phase_runs: int
+    random_phase_grades: list
+    fig4_runs: int
 
 
 QUICK = Plan(
@@ -51,6 +54,9 @@ QUICK = Plan(
     fig7_interval_s=list(range(10, 420, 20)),
     physical_interval_s=[10, 50, 100, 200],
     physical_runs=8,
+    random_phase_runs=16,
+    random_phase_grades=[110, 130, 150, 170, 185],
+    fig4_runs=8,
 )
 FULL = Plan(
     runs=30,
@@ -63,6 +69,9 @@ FULL = Plan(
     fig7_interval_s=list(range(10, 410, 10)),
     physical_interval_s=[10, 20, 50, 100, 150, 200],
     physical_runs=30,
+    random_phase_runs=120,
+    random_phase_grades=list(range(100, 190, 10)),
+    fig4_runs=100,
 )
 
 
@@ -161,7 +170,7 @@ class Reproducer:
             sweeps.write(ds, self.out / f"{name}.nc")
 
     def fig4(self) -> None:
-        base = self.base.with_overrides({"imu.grade": 50, "fusion.model": "mems+sm"})
+        base = self.base.with_overrides({"imu.grade": 50, "fusion.model": "mems+sm", "montecarlo.runs": self.plan.fig4_runs})
         cases = [{"sm.interval_s": t} for t in self.plan.fig4_interval_s]
         results = [r.as_dict("critical_accuracy_m") for r in critical.critical_accuracy(base, cases, [10, 30, 50], progress=self.advance)]
         self._figure(plots.critical_accuracy(results), "fig4_critical_accuracy.png", "Fig. 4: MEMS+SM, k = 50: SM accuracy giving a mean error of 10/30/50 m, with 95 % intervals.")
@@ -218,6 +227,24 @@ class Reproducer:
         self.fig7_results = results
         return results
 
+    def fig7_random_phase(self) -> None:
+        """Fig. 7 again with the first fix at a random phase per run: smooth curves."""
+        p = self.plan
+        base = self.base.with_overrides({"sm.phase": "random", "montecarlo.runs": p.random_phase_runs})
+        cases = [{"imu.grade": g, "sm.accuracy_m": 50} for g in p.random_phase_grades]
+        grid = list(range(10, 510, 10 if p is FULL else 20))
+        results = [r.as_dict("critical_time_s") for r in critical.critical_time(base, cases, grid, progress=self.advance)]
+        self._figure(plots.critical_time(results), "fig7_random_phase.png", f"Fig. 7 with the SM schedule at a random phase per run ({p.random_phase_runs} runs, SM 50 m): the crossing no longer jumps between fix-timing lumps.")
+        pts = [(r["imu.grade"], r["critical_time_s"]) for r in results if r["method"] == "direct" and r["critical_time_s"] is not None]
+        if len(pts) >= 3:
+            g, tc = np.array(pts, float).T
+            slope = np.polyfit(np.log(g), np.log(tc), 1)[0]
+            ours, holds = f"T* {tc[0]:.0f} s at k={g[0]:.0f} -> {tc[-1]:.0f} s at k={g[-1]:.0f}; T* ~ k^{slope:.2f}", bool(np.all(np.diff(tc) < 0))
+        else:
+            ours, holds = "too few crossings in range", False
+        self._claim("7", "the same with fixes at a random phase per run (strictly falling)", "~ 1/k", ours, holds, "predicted")
+        self.fig7_random_results = results
+
     def fig8(self) -> None:
         scenario = self.base.with_overrides({"imu.grade": 150, "sm.accuracy_m": 50, "sm.interval_s": 100, "montecarlo.runs": 1})
         growth = {}
@@ -252,18 +279,23 @@ class Reproducer:
 
     def stability(self) -> None:
         rows = []
-        for figure, key, results in (("7", "critical_time_s", getattr(self, "fig7_results", [])), ("4", "critical_accuracy_m", getattr(self, "fig4_results", []))):
+        sources = (
+            ("7", "critical_time_s", getattr(self, "fig7_results", [])),
+            ("7 random phase", "critical_time_s", getattr(self, "fig7_random_results", [])),
+            ("4", "critical_accuracy_m", getattr(self, "fig4_results", [])),
+        )
+        for figure, key, results in sources:
             for r in results:
                 value = r.get(key)
                 if value and r["ci_low"] is not None and r["ci_high"] is not None:
                     rows.append((0.5 * (r["ci_high"] - r["ci_low"]) / value, figure, r))
         if not rows:
             return
-        stable = sum(w <= 0.05 for w, _, _ in rows)
-        text = (
-            f"Monte Carlo stability ({self.plan.runs} runs): {stable} of {len(rows)} critical values have a 95 % half-width "
-            f"within 5 % (median {100 * float(np.median([w for w, _, _ in rows])):.1f} %)."
-        )
+        p = self.plan
+        text = f"Monte Carlo stability ({p.runs} runs; Fig. 4 {p.fig4_runs}; random phase {p.random_phase_runs}): "
+        for figure in dict.fromkeys(fig for _, fig, _ in rows):
+            widths = [w for w, fig, _ in rows if fig == figure]
+            text += f"Fig. {figure}: {sum(w <= 0.05 for w in widths)} of {len(widths)} critical values within +-5 % (95 % half-width, median {100 * float(np.median(widths)):.1f} %). "
         worst = sorted(rows, key=lambda row: -row[0])[:3]
         if worst[0][0] > 0.05:
             cases = "; ".join(
@@ -272,9 +304,9 @@ class Reproducer:
                 for _, fig, r in worst
             )
             text += (
-                f" Widest: {cases}. With fixes aligned to the flight plan the MEMS+SM curve is lumpy in the SM time "
-                "(each fix lands at a different point of the turns), so near a tie the crossing jumps between lumps; "
-                "more runs do not remove a deterministic tie."
+                f"Widest: {cases}. Fig. 4 and random-phase intervals shrink as 1/sqrt(runs). With fixes aligned to the "
+                "flight plan the MEMS+SM curve is lumpy in the SM time (each fix lands at a different point of the turns), "
+                "so near a tie the crossing jumps between lumps; more runs do not remove such a deterministic tie."
             )
         self.result.notes.append(text)
 
@@ -296,7 +328,7 @@ def reproduce(out: Path, quick: bool = False, advance: Callable[[int], None] | N
     """Run every figure, write ``report.md`` and ``report.html`` to ``out``."""
     plan = QUICK if quick else FULL
     rep = Reproducer(Path(out), plan, base or load_scenario(), advance)
-    for step in (rep.fig2, rep.fig3_5, rep.fig4, rep.fig6, rep.fig7, rep.fig8, rep.physical, rep.stability):
+    for step in (rep.fig2, rep.fig3_5, rep.fig4, rep.fig6, rep.fig7, rep.fig7_random_phase, rep.fig8, rep.physical, rep.stability):
         step()
     write_report(rep.result, Path(out), plan, quick)
     return rep.result

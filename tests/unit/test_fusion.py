@@ -78,3 +78,24 @@ def test_fix_error_passes_through_when_the_filter_trusts_fixes(paper):
     fix_errors = scene_matching.sm_errors(scenario.sm, idx, 10001, scenario.montecarlo.seed, runs)
     # K = P/(P+R) with P >= q T = 1e6 m^2 and R = 208 m^2: K > 0.9998, residual < 0.1 m + lag
     np.testing.assert_allclose(fused[:, idx, :2], fix_errors, atol=0.5)
+
+
+def test_random_fix_phase_spreads_first_fixes_and_keeps_fix_errors(paper):
+    scenario = paper.with_overrides(
+        {"fusion.model": "mems+sm", "sm.accuracy_m": 0.0, "sm.interval_s": 50.0, "sm.phase": "random", "montecarlo.runs": 200}
+    )
+    runs = np.arange(200)
+    from navtrade.sensors import scene_matching
+
+    first = scene_matching.first_fix_samples(scenario.sm, 0.1, scenario.montecarlo.seed, runs)
+    assert first.min() >= 1 and first.max() <= 500
+    # uniform on 1..500: mean 250.5, sd 144 / sqrt(200) = 10 samples; 5 sd
+    assert abs(first.mean() - 250.5) < 50
+    fused = mc.position_errors(scenario, runs)
+    fixes = scene_matching.run_fix_indices(scenario.sm, 0.1, 10001, scenario.montecarlo.seed, runs)
+    at_fix = np.take_along_axis(fused[..., :2], np.maximum(fixes, 0)[..., None], axis=1)[fixes >= 0]
+    # error-free fixes: the filter output equals the truth at every run's own fix epochs
+    assert np.abs(at_fix).max() < 1e-3
+    before = np.arange(10001)[None, :] < first[:, None]
+    ins = mc.ins_position_errors(scenario, runs)
+    np.testing.assert_array_equal(fused[..., :2][before], ins[..., :2][before])

@@ -14,7 +14,7 @@ import xarray as xr
 from navtrade import __version__, ins, trajectory
 from navtrade._cache import ArrayCache
 from navtrade.analysis.metrics import RunStats, summarize
-from navtrade.config import Scenario
+from navtrade.config import Scenario, ScenarioError
 from navtrade.fusion import models
 from navtrade.sensors import imu as imu_model
 
@@ -92,6 +92,8 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
     if scenario.fusion.model == "eskf":
         from navtrade.fusion import eskf
 
+        if scenario.sm.phase != "aligned":
+            raise ScenarioError("sm.phase = 'random': the eskf model supports aligned fixes only")
         gyro, accel = imu_errors(scenario, runs)
         return eskf.position_errors(scenario, truth_of(scenario), gyro, accel, runs)
     if ins_errors_n is None:

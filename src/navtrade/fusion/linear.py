@@ -90,7 +90,12 @@ def gain_sequence(spec: AxisFilter, step_s: float, stride: int, epochs: int) -> 
 
 
 def estimate(
-    seq: GainSequence, observations: np.ndarray, samples: int, stride: int, gate_sigma: float | None = None
+    seq: GainSequence,
+    observations: np.ndarray,
+    samples: int,
+    stride: int,
+    gate_sigma: float | None = None,
+    first_sample: np.ndarray | None = None,
 ) -> np.ndarray:
     """Estimated error at every output sample from observations at epochs ``stride, 2 stride, ...``.
 
@@ -99,6 +104,9 @@ def estimate(
     observations : ndarray, shape (runs, axes, epochs), m.
     samples : number of output samples (epoch j at sample ``(j + 1) * stride``).
     gate_sigma : reject an observation whose innovation exceeds this many sigma.
+    first_sample : ndarray, shape (runs,), optional: each run's first epoch sample
+        (epoch j at ``first_sample + j * stride``); the gains stay shared, as if every
+        filter had started one stride before its first epoch.
 
     Returns
     -------
@@ -119,10 +127,16 @@ def estimate(
         x = x + innovation[..., None] * seq.gains[j]
         posterior[:, :, j] = x
     # position i samples after an epoch: sum_k extrapolation[i, k] x_k, written in place
-    out = np.empty((runs, axes, max(samples, stride + epochs * stride)))
+    length = epochs * stride
+    out = np.empty((runs, axes, max(samples, stride + length)))
     out[:, :, :stride] = 0.0
-    span = out[:, :, stride : stride + epochs * stride].reshape(runs, axes, epochs, stride)
+    span = out[:, :, stride : stride + length].reshape(runs, axes, epochs, stride)
     np.multiply(posterior[..., None, 0], seq.extrapolation[:, 0], out=span)
     for k in range(1, n):
         span += posterior[..., None, k] * seq.extrapolation[:, k]
-    return out[:, :, :samples]
+    if first_sample is None:
+        return out[:, :, :samples]
+    shifted = np.zeros((runs, axes, int(first_sample.max()) + length))
+    where = np.broadcast_to((first_sample[:, None] + np.arange(length))[:, None, :], (runs, axes, length))
+    np.put_along_axis(shifted, where, out[:, :, stride : stride + length], axis=2)
+    return shifted[:, :, :samples]  # the earliest run's epochs reach past the flight

@@ -30,13 +30,25 @@ _VARIANCE_FLOOR_M2 = 1e-12  # keeps S > 0 for error-free fixes
 
 @dataclass(frozen=True)
 class Epochs:
+    """Observation epochs every ``stride`` samples: ``indices`` (epochs,) shared by all
+    runs, or (runs, epochs) per run (-1 past the flight) with ``first`` (runs,)."""
+
     stride: int
     indices: np.ndarray
+    first: np.ndarray | None = None
 
 
-def sm_epochs(scenario: Scenario, samples: int) -> Epochs:
+def sm_epochs(scenario: Scenario, samples: int, runs: np.ndarray | None = None) -> Epochs:
+    """SM fix epochs; with ``sm.phase = "random"`` per run (``runs`` required)."""
     step = scenario.trajectory.step_s
-    return Epochs(round(scenario.sm.interval_s / step), scene_matching.fix_indices(scenario.sm, step, samples))
+    stride = round(scenario.sm.interval_s / step)
+    if scenario.sm.phase == "aligned":
+        return Epochs(stride, scene_matching.fix_indices(scenario.sm, step, samples))
+    if runs is None:
+        raise ValueError("sm.phase = 'random' needs the run indices")
+    seed = scenario.montecarlo.seed
+    indices = scene_matching.run_fix_indices(scenario.sm, step, samples, seed, runs)
+    return Epochs(stride, indices, scene_matching.first_fix_samples(scenario.sm, step, seed, runs))
 
 
 def vo_epochs(scenario: Scenario, samples: int) -> Epochs:
@@ -67,11 +79,17 @@ def _apply(
 ) -> np.ndarray:
     """``errors - estimate`` for errors (runs, samples, axes), fix errors (runs, epochs, axes)."""
     samples = errors.shape[1]
-    if len(epochs.indices) == 0:
+    count = epochs.indices.shape[-1]
+    if count == 0:
         return errors.copy()
-    seq = gain_sequence(spec, scenario.trajectory.step_s, epochs.stride, len(epochs.indices))
-    z = np.moveaxis(errors[:, epochs.indices] - fix_errors, 1, 2)
-    return errors - np.moveaxis(estimate(seq, z, samples, epochs.stride, gate_sigma), 1, 2)
+    seq = gain_sequence(spec, scenario.trajectory.step_s, epochs.stride, count)
+    if epochs.first is None:
+        at_epochs = errors[:, epochs.indices]
+    else:  # per-run epochs; those past the flight only touch samples past it
+        at_epochs = np.take_along_axis(errors, np.maximum(epochs.indices, 0)[..., None], axis=1)
+    z = np.moveaxis(at_epochs - fix_errors, 1, 2)
+    est = estimate(seq, z, samples, epochs.stride, gate_sigma, epochs.first)
+    return errors - np.moveaxis(est, 1, 2)
 
 
 def _sm_fix_errors(scenario: Scenario, epochs: Epochs, samples: int, runs: np.ndarray) -> np.ndarray:
@@ -124,7 +142,7 @@ def fuse(scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray, inputs_
     runs_n, samples, _ = ins_errors_n.shape
     if model == "mems":
         return ins_errors_n.copy()
-    sm = sm_epochs(scenario, samples)
+    sm = sm_epochs(scenario, samples, runs)
     gate = scenario.fusion.sm_gate_sigma
     if model == "mems+sm":
         out = ins_errors_n.copy()

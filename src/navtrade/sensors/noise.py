@@ -22,6 +22,7 @@ STREAMS = {
     "baro": 6,
     "sm": 7,
     "sm_outlier": 8,
+    "sm_phase": 9,
 }
 
 

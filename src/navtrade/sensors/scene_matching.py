@@ -17,20 +17,49 @@ from navtrade.sensors import noise
 
 
 def fix_indices(sm: SceneMatching, step_s: float, samples: int) -> np.ndarray:
-    """Output-sample indices of the fixes (k * interval, k >= 1, inside the flight)."""
+    """Output-sample indices of the aligned fixes (k * interval, k >= 1, inside the flight)."""
     stride = round(sm.interval_s / step_s)
     return np.arange(stride, samples, stride)
 
 
+def first_fix_samples(sm: SceneMatching, step_s: float, seed: int, runs: np.ndarray) -> np.ndarray:
+    """Output-sample index of each run's first fix, (runs,): one interval, or uniform in
+    (0, interval] for ``phase = "random"``."""
+    stride = round(sm.interval_s / step_s)
+    if sm.phase == "aligned":
+        return np.full(len(runs), stride)
+    u = noise.draw(seed, "sm_phase", runs, ())
+    return 1 + np.minimum((u * stride).astype(int), stride - 1)
+
+
+def run_fix_indices(sm: SceneMatching, step_s: float, samples: int, seed: int, runs: np.ndarray) -> np.ndarray:
+    """Per-run fix sample indices, (runs, fixes); indices past the flight are set to -1."""
+    stride = round(sm.interval_s / step_s)
+    first = first_fix_samples(sm, step_s, seed, runs)
+    count = max(0, (samples - 1 - int(first.min())) // stride + 1)
+    idx = first[:, None] + stride * np.arange(count)
+    return np.where(idx < samples, idx, -1)
+
+
+def _at(draws: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """Draws (runs, samples, c) at shared (fixes,) or per-run (runs, fixes) indices."""
+    if indices.ndim == 1:
+        return draws[:, indices]
+    return np.take_along_axis(draws, np.maximum(indices, 0)[..., None], axis=1)
+
+
 def sm_errors(sm: SceneMatching, indices: np.ndarray, samples: int, seed: int, runs: np.ndarray) -> np.ndarray:
-    """Horizontal fix errors, m, NED x/y, shape (runs, fixes, 2)."""
+    """Horizontal fix errors, m, NED x/y, shape (runs, fixes, 2).
+
+    ``indices``: fix sample indices shared by all runs (fixes,) or per run (runs, fixes).
+    """
     if sm.distribution == "uniform":
-        unit = noise.draw(seed, "sm", runs, (samples, 2))[:, indices] - 0.5
+        unit = _at(noise.draw(seed, "sm", runs, (samples, 2)), indices) - 0.5
     else:
-        unit = noise.draw(seed, "sm", runs, (samples, 2), kind="normal")[:, indices] / np.sqrt(12.0)
+        unit = _at(noise.draw(seed, "sm", runs, (samples, 2), kind="normal"), indices) / np.sqrt(12.0)
     errors = sm.accuracy_m * unit
     if sm.outlier_probability > 0:
-        draws = noise.draw(seed, "sm_outlier", runs, (samples, 3))[:, indices]
+        draws = _at(noise.draw(seed, "sm_outlier", runs, (samples, 3)), indices)
         outlier = draws[..., :1] < sm.outlier_probability
         errors = np.where(outlier, sm.outlier_error_m * (draws[..., 1:] - 0.5), errors)
     return errors
