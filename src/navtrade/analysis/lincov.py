@@ -464,9 +464,13 @@ def _fuse_rows(spec, scenario: Scenario, sm: models.Epochs, mean: np.ndarray, ro
     return np.concatenate([fused[:, 0], mean[:, 2:]], axis=1), out
 
 
+_SELECTED: dict = {}
+
+
 def _select_rows(parts, samples: int, floor: float | None, probe: bool = False):
     """The INS rows as (samples, k, 3), strongest first, dropping a tail of energy < floor
-    (with ``probe``, also the strongest dropped row, (samples, 0 or 1, 3))."""
+    (with ``probe``, also the strongest dropped row, (samples, 0 or 1, 3)). The last few
+    selections are kept (sweeps over SM settings mostly select the same rows)."""
     energy = np.concatenate([p[2] for p in parts])
     which = np.concatenate([np.full(len(p[2]), i) for i, p in enumerate(parts)])
     column = np.concatenate([np.arange(len(p[2])) for p in parts])
@@ -476,11 +480,19 @@ def _select_rows(parts, samples: int, floor: float | None, probe: bool = False):
         tail = np.cumsum(energy[order][::-1])[::-1]  # energy of rows k..end
         keep = int(np.searchsorted(-tail, -floor))
     chosen = order[: keep + 1] if probe else order[:keep]
+    key = (id(parts), len(chosen), probe)
+    if key in _SELECTED and _SELECTED[key][0] is parts:
+        out = _SELECTED[key][1]
+        return (out[:, :keep], out[:, keep:]) if probe else out
     out = np.empty((samples, len(chosen), 3))
     for i, (rows, scale, _, _) in enumerate(parts):
         pick = which[chosen] == i
         if pick.any():
             out[:, np.nonzero(pick)[0]] = rows[:, column[chosen][pick]] * scale
+    out.flags.writeable = False
+    if len(_SELECTED) >= 8:
+        _SELECTED.pop(next(iter(_SELECTED)))
+    _SELECTED[key] = (parts, out)
     if probe:
         return out[:, :keep], out[:, keep:]
     return out
@@ -817,7 +829,7 @@ def _std_of_time_mean(mom: Moments, grad: np.ndarray) -> float:
 _U_NODES = 8
 _U_X, _U_W = np.polynomial.legendre.leggauss(_U_NODES)
 _U_W = _U_W / 2.0  # expectation over U uniform on [-1, 1]
-_U_MIN_SHARE = 0.05  # refine where the uniform fix carries >= 5 % of the variance ...
+_U_MIN_SHARE = 0.1  # refine where the uniform fix carries >= 10 % of the variance ...
 _U_MAX_RATIO = 5.0  # ... and the mean is within 5 sigma (beyond, the change is < 1e-5)
 
 
