@@ -250,6 +250,14 @@ def test_sm_settings_are_cheap_after_the_first_call(paper):
     assert per_eval < 1.5  # ~0.1 s on an idle core; loose for slow shared machines
 
 
+def test_other_step_and_rate(paper):
+    """A 0.25 s output step and a 4 Hz IMU (caches keyed on any valid grid)."""
+    scenario = paper.with_overrides({"trajectory.step_s": 0.25, "imu.rate_hz": 4.0, "sm.interval_s": 50.0,
+                                     "fusion.model": "mems+sm", "montecarlo.runs": 200})
+    ref = mc(scenario)
+    assert lincov.evaluate(scenario, std=False)["mean_error_m"] == pytest.approx(ref["mean_error_m"], rel=0.02)
+
+
 def test_std_false_and_keys(paper):
     out = lincov.evaluate(paper, std=False)
     assert math.isnan(out["std_error_m"]) and out["engine"] == "lincov"

@@ -726,8 +726,9 @@ def _normalized(scenario: Scenario, keep_imu: bool) -> str:
         "sm_gate_sigma": None,
     })
     imu = scenario.imu if keep_imu else Imu(rate_hz=scenario.imu.rate_hz)
+    sm = SceneMatching(interval_s=scenario.trajectory.step_s)  # valid on any step grid
     return scenario.model_copy(
-        update={"name": "lincov", "sm": SceneMatching(), "montecarlo": MonteCarlo(), "fusion": fusion, "imu": imu}
+        update={"name": "lincov", "sm": sm, "montecarlo": MonteCarlo(), "fusion": fusion, "imu": imu}
     ).model_dump_json()
 
 
