@@ -6,7 +6,9 @@ Grid B: the same x sm.accuracy_m 10,30,50,100 = 80 000 run-cells (320 cells).
 
 Each configuration runs in a fresh process writing a Zarr store (results stream to
 it chunk by chunk); that process is the driver, and its peak RSS
-(``resource.getrusage``) is reported with its RSS after imports. With dask the
+(``resource.getrusage``) is reported with its RSS after imports, and the CPU time
+of the driver plus its worker processes (the overhead of distribution independent of
+how busy the shared cores are). With dask the
 simulation runs in the worker processes, so the driver's peak is its bookkeeping
 only; with local it also holds the INS cache (bounded at 256 MB).
 
@@ -39,6 +41,12 @@ def current_rss_mb() -> float:
         return int(fh.read().split()[1]) * resource.getpagesize() / 2**20
 
 
+def cpu_s() -> float:
+    """User + system CPU seconds of this process and its waited-for descendants (dask workers)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def one(executor: str, grid_name: str) -> dict:
     """Run one configuration in this process; return its figures."""
     import navtrade
@@ -52,14 +60,15 @@ def one(executor: str, grid_name: str) -> dict:
     chunks = executors.plan(grid)
     rss_start = current_rss_mb()
     with tempfile.TemporaryDirectory() as folder:
-        t = time.perf_counter()
+        t, cpu0 = time.perf_counter(), cpu_s()
+        lines = []
         ds = executors.run(grid, out=Path(folder) / "bench.zarr", executor=executor,
-                           workers=2 if executor == "dask" else None)
-        wall = time.perf_counter() - t
+                           workers=2 if executor == "dask" else None, log=lines.append)
+        wall, cpu = time.perf_counter() - t, cpu_s() - cpu0
     assert int(ds.mean_error_m.notnull().sum()) == len(grid.cells)
     return {
         "executor": executor, "grid": grid_name, "cells": len(grid.cells), "run_cells": total_work(grid),
-        "chunks": len(chunks), "estimate_s": round(executors.estimate_s(chunks), 1), "wall_s": round(wall, 2),
+        "chunks": len(chunks), "cluster_start_s": next((float(l.split(" in ")[1].split()[0]) for l in lines if l.startswith("dask:")), 0.0), "estimate_s": round(executors.estimate_s(chunks), 1), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
         "rss_after_imports_mb": round(rss_start, 1), "peak_rss_mb": round(peak_rss_mb(), 1),
     }
 
@@ -79,16 +88,19 @@ def main() -> None:
             print(json.dumps(rows[-1]), flush=True)
     print()
     print(f"{'grid':4} {'executor':8} {'cells':>6} {'run-cells':>9} {'chunks':>6} {'est s':>7} {'wall s':>7} "
-          f"{'run-cells/s':>11} {'RSS0 MB':>8} {'peak MB':>8}")
+          f"{'cpu s':>7} {'run-cells/s':>11} {'RSS0 MB':>8} {'peak MB':>8}")
     for r in rows:
         print(f"{r['grid']:4} {r['executor']:8} {r['cells']:6d} {r['run_cells']:9d} {r['chunks']:6d} {r['estimate_s']:7.1f} "
-              f"{r['wall_s']:7.2f} {r['run_cells'] / r['wall_s']:11.0f} {r['rss_after_imports_mb']:8.1f} {r['peak_rss_mb']:8.1f}")
+              f"{r['wall_s']:7.2f} {r['cpu_s']:7.2f} {r['run_cells'] / r['wall_s']:11.0f} {r['rss_after_imports_mb']:8.1f} {r['peak_rss_mb']:8.1f}")
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())} (other processes share these cores)")
     by = {(r["grid"], r["executor"]): r for r in rows}
     for g in grids:
         if (g, "local") in by and (g, "dask") in by:
             ratio = by[(g, "dask")]["wall_s"] / by[(g, "local")]["wall_s"]
-            print(f"grid {g}: dask (2 workers, cluster start included) / local wall time = {ratio:.2f}")
+            cpu_ratio = by[(g, "dask")]["cpu_s"] / by[(g, "local")]["cpu_s"]
+            start = by[(g, "dask")]["cluster_start_s"]
+            print(f"grid {g}: dask (2 workers, cluster start included) / local: wall time {ratio:.2f}, "
+                  f"CPU time (driver + workers) {cpu_ratio:.2f}; cluster start {start:.1f} s of the dask wall time")
     for executor in ("local", "dask"):
         if ("A", executor) in by and ("B", executor) in by:
             a, b = by[("A", executor)], by[("B", executor)]

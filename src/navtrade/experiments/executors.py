@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import time
 import uuid
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -167,6 +168,7 @@ def run_dask(
     scheduler: str | None = None,
     workers: int | None = None,
     retries: int = 3,
+    log: Callable[[str], None] | None = None,
 ) -> None:
     """Run chunks on dask.distributed: an existing scheduler or an embedded ``LocalCluster``.
 
@@ -183,14 +185,21 @@ def run_dask(
     if workers is not None and workers < 1:
         raise ScenarioError(f"--workers {workers}: must be >= 1")
     with contextlib.ExitStack() as stack:
+        started = time.perf_counter()
         if scheduler:
             try:
                 client = stack.enter_context(Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s"))
             except (OSError, TimeoutError, ValueError) as err:
                 raise ScenarioError(f"--scheduler {scheduler}: cannot connect ({err})") from None
         else:
-            cluster = stack.enter_context(
-                LocalCluster(
+            import dask
+
+            # distributed sets MALLOC_TRIM_THRESHOLD_=65536 for nanny workers; any value disables
+            # glibc's dynamic mmap threshold, so every large numpy temporary is page-faulted anew
+            # (10x the page faults, 2.3x the chunk time measured here): leave glibc's default.
+            unset = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+            with dask.config.set(unset):
+                cluster = LocalCluster(
                     n_workers=workers or os.cpu_count() or 1,
                     threads_per_worker=1,
                     processes=True,
@@ -198,9 +207,11 @@ def run_dask(
                     dashboard_address="127.0.0.1:0",
                     silence_logs=logging.ERROR,
                 )
-            )
+            stack.enter_context(cluster)
             client = stack.enter_context(Client(cluster))
         threads = max(1, sum(client.nthreads().values()))
+        if log:
+            log(f"dask: {len(client.nthreads())} workers, {threads} threads ready in {time.perf_counter() - started:.1f} s")
         token = uuid.uuid4().hex[:12]
         pending = iter(chunks)
         running: dict[str, tuple[Chunk, int]] = {}
@@ -225,7 +236,10 @@ def run_dask(
         for future in done:
             chunk, attempt = running.pop(future.key)
             if future.status != "finished":
-                err = future.exception()
+                try:
+                    err = future.exception()
+                except Exception as cancelled:  # e.g. CancelledError after a scheduler restart
+                    err = cancelled
                 future.release()
                 if attempt >= retries:
                     raise RuntimeError(f"chunk {chunk.id} failed {attempt + 1} times: {err!r}") from err
@@ -294,5 +308,5 @@ def run(
         if executor == "local":
             run_local(grid, todo, on_result)
         elif todo:
-            run_dask(grid, todo, on_result, scheduler=scheduler, workers=workers)
+            run_dask(grid, todo, on_result, scheduler=scheduler, workers=workers, log=log)
         return store.finish(chunks)
