@@ -37,6 +37,8 @@ RunsOpt = Annotated[Optional[int], typer.Option("--runs", help="Monte Carlo runs
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed (montecarlo.seed).")]
 SmFromOpt = Annotated[Optional[Path], typer.Option("--sm-from", help="Take SM accuracy, outliers and time from an `sm eval` eval.json.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+EngineOpt = Annotated[str, typer.Option("--engine", help="mc (Monte Carlo) | lincov (exact linear covariance analysis).")]
+CriticalEngineOpt = Annotated[str, typer.Option("--engine", help="mc | lincov | both (lincov value, Monte Carlo interval).")]
 
 
 @contextlib.contextmanager
@@ -86,7 +88,7 @@ def metrics_table(rows: dict[str, dict[str, float]], title: str) -> Table:
     for key in RUN_KEYS:
         table.add_column(key.removesuffix("_m").replace("_", " ") + " [m]", justify="right")
     for model, metrics in rows.items():
-        table.add_row(model, *(f"{metrics[k]:.2f}" for k in RUN_KEYS))
+        table.add_row(model, *("n/a" if metrics[k] is None else f"{metrics[k]:.2f}" for k in RUN_KEYS))
     return table
 
 
@@ -108,13 +110,16 @@ def run(
     sm_from: SmFromOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Write timeseries.csv, metrics.json, error_xy.png.")] = None,
     json_: JsonOpt = False,
+    engine: EngineOpt = "mc",
 ) -> None:
     """Simulate one scenario with Monte Carlo runs and report its position error."""
     with user_errors():
         sc = scenario_from_options(scenario, preset, set_, runs, seed, model, sm_from)
+        if engine != "mc":
+            return _run_lincov(sc, engine, out, json_)
     ds = _simulate_with_progress(sc, enabled=not json_)
     result = {"model": sc.fusion.model, "runs": sc.montecarlo.runs, "seed": sc.montecarlo.seed}
-    result |= {k: float(ds[k]) for k in RUN_KEYS}
+    result |= {k: _finite(ds[k]) for k in RUN_KEYS}
     if out is not None:
         from navtrade import plots
 
@@ -127,6 +132,35 @@ def run(
         Console().print(metrics_table({sc.fusion.model: result}, f"{sc.name}: {sc.montecarlo.runs} runs, seed {sc.montecarlo.seed}"))
         if out is not None:
             stderr.print(f"wrote {out}/timeseries.csv, metrics.json, error_xy.png")
+
+
+def _run_lincov(sc, engine: str, out: Path | None, json_: bool) -> None:
+    """``run --engine lincov``: the metrics from exact moments; --out writes the moments."""
+    from navtrade.analysis import critical, lincov
+
+    metrics = critical.metrics_of(sc, engine, std=True)
+    result = {"model": sc.fusion.model, "runs": 0, "seed": sc.montecarlo.seed, "engine": "lincov"}
+    result |= {k: _finite(metrics[k]) for k in RUN_KEYS}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        mom = lincov.moments(sc)
+        sd = np.sqrt(np.diagonal(mom.cov_n, axis1=1, axis2=2))
+        with open(out / "timeseries.csv", "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(["t_s", "mean_err_x_m", "mean_err_y_m", "mean_err_z_m", "sd_err_x_m", "sd_err_y_m", "sd_err_z_m"])
+            for t, m, s in zip(mom.time_s, mom.mean_n, sd):
+                writer.writerow([f"{t:.6g}", *(f"{v:.6g}" for v in m), *(f"{v:.6g}" for v in s)])
+        (out / "metrics.json").write_text(json.dumps(result | {"scenario": sc.to_dict()}, indent=2))
+    if json_:
+        sys.stdout.write(json.dumps(result) + "\n")
+    else:
+        Console().print(metrics_table({sc.fusion.model: result}, f"{sc.name}: linear covariance analysis (no sampling)"))
+
+
+def _finite(value) -> float | None:
+    """JSON has no NaN: an undefined metric is null."""
+    value = float(value)
+    return value if np.isfinite(value) else None
 
 
 def _mount_optional() -> None:
@@ -267,6 +301,7 @@ def critical_accuracy_cmd(
     set_: SetOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figure and table.")] = None,
     json_: JsonOpt = False,
+    engine: CriticalEngineOpt = "mc",
 ) -> None:
     """SM accuracy at which the mean error reaches each target, per SM interval (Fig. 4)."""
     from navtrade.analysis import critical
@@ -281,7 +316,8 @@ def critical_accuracy_cmd(
         for case in cases:
             base.with_overrides(case)
     with progress_bar("critical accuracy", 0, enabled=not json_) as advance:
-        found = critical.critical_accuracy(base, cases, targets, progress=advance)
+        with user_errors():
+            found = critical.critical_accuracy(base, cases, targets, progress=advance, engine=engine)
     results = [r.as_dict("critical_accuracy_m") for r in found]
     if out is not None:
         from navtrade import plots
@@ -301,6 +337,7 @@ def critical_time_cmd(
     set_: SetOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figure and table.")] = None,
     json_: JsonOpt = False,
+    engine: CriticalEngineOpt = "mc",
 ) -> None:
     """SM interval where VN+MEMS+SM and MEMS+SM have equal mean error (Figs. 6-7)."""
     from navtrade.analysis import critical
@@ -317,7 +354,8 @@ def critical_time_cmd(
                 base.with_overrides(case | {"sm.interval_s": t})
     total = len(cases) * len(grid) * 2 * base.montecarlo.runs
     with progress_bar("critical time", total, enabled=not json_) as advance:
-        found = critical.critical_time(base, cases, grid, progress=advance)
+        with user_errors():
+            found = critical.critical_time(base, cases, grid, progress=advance, engine=engine)
     results = [r.as_dict("critical_time_s") for r in found]
     if out is not None:
         from navtrade import plots

@@ -54,3 +54,18 @@ def test_bad_input_exits_nonzero_with_one_line(args):
     assert result.stdout == ""
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in result.stderr
+
+
+def test_lincov_engine_prints_the_same_keys_and_agrees_with_monte_carlo():
+    result = runner.invoke(app, ["run", "--engine", "lincov", "--set", "sm.interval_s=50", "--json"])
+    assert result.exit_code == 0, result.output
+    exact = json.loads(result.stdout)
+    assert JSON_KEYS | {"engine"} == set(exact) and exact["engine"] == "lincov"
+    sampled = json.loads(runner.invoke(app, ["run", "--runs", "100", "--set", "sm.interval_s=50", "--json"]).stdout)
+    # 100 runs: the standard error of the mean is ~0.3 %; lincov is exact up to its Gaussian step
+    assert exact["mean_error_m"] == pytest.approx(sampled["mean_error_m"], rel=0.02)
+
+
+def test_lincov_engine_refuses_the_eskf_with_one_line():
+    result = runner.invoke(app, ["run", "--engine", "lincov", "--model", "eskf", "--json"])
+    assert result.exit_code == 2 and "lincov" in result.stderr and len(result.stderr.strip().splitlines()) == 1

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.polynomial import Polynomial
 from scipy.optimize import brentq
 
-from navtrade.config import Scenario
+from navtrade.config import Scenario, ScenarioError
 from navtrade.experiments import montecarlo as mc
 from navtrade.experiments.sweep import Cell, cell_stats
 
@@ -94,7 +94,35 @@ class CrossingData:
         return poly4_crossing(t, a[window], b[window], near=direct), direct
 
 
-def crossing_data(base: Scenario, interval_s: Sequence[float], reference: str = "mems+sm", candidate: str = "vn+mems+sm", progress=None) -> CrossingData:
+ENGINES = ("mc", "lincov", "both")
+
+
+def metrics_of(scenario: Scenario, engine: str = "mc", std: bool = False) -> dict:
+    """Metrics by Monte Carlo (``mc``) or linear covariance analysis (``lincov``;
+    ``std``: also its ``std_error_m``, which root finding does not need)."""
+    if engine == "mc":
+        return mc.evaluate(scenario)
+    if engine != "lincov":
+        raise ScenarioError(f"--engine {engine!r}: must be one of {', '.join(ENGINES)}")
+    if scenario.fusion.model == "eskf" or scenario.sm.phase != "aligned":
+        raise ScenarioError(
+            f"--engine lincov: supports the linear models with aligned SM fixes, not fusion.model = "
+            f"{scenario.fusion.model!r}, sm.phase = {scenario.sm.phase!r} (use --engine mc)"
+        )
+    from navtrade.analysis import lincov
+
+    return lincov.evaluate(scenario, std=std)
+
+
+def crossing_data(
+    base: Scenario, interval_s: Sequence[float], reference: str = "mems+sm", candidate: str = "vn+mems+sm", progress=None, engine: str = "mc"
+) -> CrossingData:
+    """Per-run mean errors of both models (``lincov``: the exact means, as one 'run')."""
+    if engine == "lincov":
+        means = np.array(
+            [[metrics_of(base.with_overrides({"sm.interval_s": float(t), "fusion.model": m}), "lincov")["mean_error_m"] for m in (reference, candidate)] for t in interval_s]
+        )
+        return CrossingData(np.asarray(interval_s, float), means[None, :, 0], means[None, :, 1])
     cells = [
         Cell((i, m), model, base.with_overrides({"sm.interval_s": float(t), "fusion.model": model}))
         for i, t in enumerate(interval_s)
@@ -124,17 +152,33 @@ def _interval(samples: list) -> tuple[float | None, float | None]:
 
 
 def critical_time(
-    base: Scenario, cases: Sequence[dict], interval_s: Sequence[float], resamples: int = 200, progress=None
+    base: Scenario, cases: Sequence[dict], interval_s: Sequence[float], resamples: int = 200, progress=None, engine: str = "mc"
 ) -> list[Critical]:
-    """Critical SM time for each case (dict of fixed overrides), by ``poly4`` and ``direct``."""
+    """Critical SM time for each case (dict of fixed overrides), by ``poly4`` and ``direct``.
+
+    ``engine``: ``mc`` (value and bootstrap interval from Monte Carlo), ``lincov``
+    (the noise-free curves, no interval) or ``both`` (the lincov value with the
+    Monte Carlo interval and value beside it).
+    """
+    if engine not in ENGINES:
+        raise ScenarioError(f"--engine {engine!r}: must be one of {', '.join(ENGINES)}")
     results = []
     for case in cases:
-        data = crossing_data(base.with_overrides(case), interval_s, progress=progress)
-        poly, direct = data.crossings()
-        boot_poly, boot_direct = _bootstrap(data, base.montecarlo.seed, resamples)
-        for method, value, boot in (("poly4", poly, boot_poly), ("direct", direct, boot_direct)):
-            low, high = _interval(boot)
-            results.append(Critical(dict(case), method, value, low, high))
+        scenario = base.with_overrides(case)
+        exact = crossing_data(scenario, interval_s, engine="lincov").crossings() if engine != "mc" else None
+        if engine == "lincov":
+            for method, value in zip(("poly4", "direct"), exact):
+                results.append(Critical(dict(case), method, value, None, None, {"engine": "lincov"}))
+            continue
+        data = crossing_data(scenario, interval_s, progress=progress)
+        sampled = data.crossings()
+        boot = _bootstrap(data, base.montecarlo.seed, resamples)
+        for i, method in enumerate(("poly4", "direct")):
+            low, high = _interval(boot[i])
+            if exact is None:
+                results.append(Critical(dict(case), method, sampled[i], low, high, {"engine": "mc"}))
+            else:
+                results.append(Critical(dict(case), method, exact[i], low, high, {"engine": "both", "mc_critical_time_s": sampled[i]}))
     return results
 
 
@@ -151,28 +195,42 @@ def _solve_accuracy(curve: Callable[[float], float], target: float, upper_m: flo
 
 
 def critical_accuracy(
-    base: Scenario, cases: Sequence[dict], targets_m: Sequence[float], upper_m: float = 20_000.0, progress=None
+    base: Scenario, cases: Sequence[dict], targets_m: Sequence[float], upper_m: float = 20_000.0, progress=None, engine: str = "mc"
 ) -> list[Critical]:
-    """Critical SM accuracy for each case and target (the scenario's fusion model)."""
+    """Critical SM accuracy for each case and target (the scenario's fusion model).
+
+    ``engine`` as for :func:`critical_time`: ``both`` roots the lincov curve and
+    gives the Monte Carlo interval (and value) beside it.
+    """
+    if engine not in ENGINES:
+        raise ScenarioError(f"--engine {engine!r}: must be one of {', '.join(ENGINES)}")
     results = []
     for case in cases:
         scenario = base.with_overrides(case)
-        memo: dict[float, dict] = {}
+        memo: dict[tuple, dict] = {}
 
-        def metrics(accuracy_m: float) -> dict:
-            if accuracy_m not in memo:
-                memo[accuracy_m] = mc.evaluate(scenario.with_overrides({"sm.accuracy_m": accuracy_m}))
+        def metrics(accuracy_m: float, kind: str) -> dict:
+            if (accuracy_m, kind) not in memo:
+                memo[accuracy_m, kind] = metrics_of(scenario.with_overrides({"sm.accuracy_m": accuracy_m}), kind)
                 if progress:
                     progress(1)
-            return memo[accuracy_m]
+            return memo[accuracy_m, kind]
 
-        def curve(sign: float) -> Callable[[float], float]:
-            return lambda a: metrics(a)["mean_error_m"] + sign * Z95 * np.nan_to_num(metrics(a)["se_mean_error_m"])
+        def curve(sign: float, kind: str) -> Callable[[float], float]:
+            return lambda a: metrics(a, kind)["mean_error_m"] + sign * Z95 * np.nan_to_num(metrics(a, kind)["se_mean_error_m"])
 
         for target in targets_m:
-            value = _solve_accuracy(curve(0.0), target, upper_m)
+            extra = {"target_error_m": float(target), "engine": engine}
+            exact = _solve_accuracy(curve(0.0, "lincov"), target, upper_m) if engine != "mc" else None
+            if engine == "lincov":
+                results.append(Critical(dict(case), "direct", exact, None, None, extra))
+                continue
+            value = _solve_accuracy(curve(0.0, "mc"), target, upper_m)
             # a larger mean reaches the target at a smaller accuracy
-            low = _solve_accuracy(curve(+1.0), target, upper_m)
-            high = _solve_accuracy(curve(-1.0), target, upper_m)
-            results.append(Critical(dict(case), "direct", value, low, high, {"target_error_m": float(target)}))
+            low = _solve_accuracy(curve(+1.0, "mc"), target, upper_m)
+            high = _solve_accuracy(curve(-1.0, "mc"), target, upper_m)
+            if engine == "both":
+                extra["mc_critical_accuracy_m"] = value
+                value = exact
+            results.append(Critical(dict(case), "direct", value, low, high, extra))
     return results
