@@ -131,7 +131,9 @@ def main():
           f"per-run sd of the model difference at T* = {sd_d:.2f} m ({probe} MC runs)")
     print(f"MC cost, timed: INS {ins_per_run * 1e3:.1f} ms per run and grade; filters {cell_per_run * 1e3:.2f} ms "
           f"per run and cell (6 cells x {probe} runs, INS cached)")
-    for label, n in ((f"T* +-5 % (95 %)", runs), ("each cell's mean error +-5 % (95 %)", runs_cell)):
+    runs_1pc = max(2, int(np.ceil((1.96 * sd_d / (0.2 * half_width)) ** 2)))
+    for label, n in (("T* +-5 % (95 %)", runs), ("each cell's mean error +-5 % (95 %)", runs_cell),
+                     ("T* +-1 % (95 %), for comparison", runs_1pc)):
         t_mc = len(GRADES) * n * ins_per_run + cells * n * cell_per_run
         print(f"Monte Carlo grid for {label}: {n} runs per cell, EXTRAPOLATED from the timings above: "
               f"{t_mc:.0f} s; lincov {t_grid:.1f} s -> lincov {t_mc / t_grid:.1f}x faster")
