@@ -36,7 +36,6 @@ that lincov defines differently (``max_error_m``, ``std_error_m``).
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass
