@@ -5,6 +5,7 @@ exception, a hang or a silently wrong grid.
 """
 
 import math
+import os
 import subprocess
 import sys
 import time
@@ -19,7 +20,7 @@ from navtrade.config import ScenarioError, load_scenario, parse_assignments  # n
 from navtrade.experiments import executors  # noqa: E402
 from navtrade.experiments.sweep import MAX_GRID_CELLS, MAX_GRID_VALUES, build_grid, parse_spec, parse_vary  # noqa: E402
 
-SETTINGS = settings(max_examples=int(__import__("os").environ.get("HYPO_N", 60)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=int(os.environ.get("NAVTRADE_HYPOTHESIS_EXAMPLES", 60)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 KEYS = [
     "imu.grade", "imu.rate_hz", "imu.bias_mode", "imu.preset", "sm.interval_s", "sm.accuracy_m",
@@ -33,7 +34,7 @@ KEYS = [
 NUMBERS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.integers(min_value=-(10**30), max_value=10**30),
-    st.sampled_from([0, -1, 1e-300, 1e300, 1e308, -0.0, 2**63, 10**400 if False else 2**64]),
+    st.sampled_from([0, -1, 1e-300, 1e300, 1e308, -0.0, 2**63, 2**64, 10**400]),
 )
 VALUES = st.recursive(
     st.one_of(NUMBERS, st.booleans(), st.text(max_size=8), st.none()),
@@ -59,6 +60,8 @@ def _finite_scenario_ok(scenario) -> None:
     walk(data)
     samples = scenario.trajectory.duration_s / scenario.trajectory.step_s
     assert samples <= 1e8
+    assert 0 <= scenario.montecarlo.seed < 2**63
+    scenario.model_dump_json()  # what a sweep stores must serialize
 
 
 @SETTINGS
@@ -140,6 +143,8 @@ def test_load_scenario_binary_and_deep_files(tmp_path):
     {"sm.interval_s": 1e300},
     {"vo.period_s": 1e300},
     {"imu.rate_hz": 1e-300},
+    {"montecarlo.seed": 10**400},
+    {"montecarlo.runs": 10**400},
 ])
 def test_absurd_durations_refused_quickly(override):
     start = time.perf_counter()
@@ -224,6 +229,13 @@ def test_build_grid_random_axes(paper, keys, specs):
             for part in key.split("."):
                 node = node[int(part)] if isinstance(node, list) else node[part]
             assert node == axes[key][i] or node == pytest.approx(axes[key][i])
+
+
+def test_undecodable_command_line_bytes_refused():
+    with pytest.raises(ScenarioError, match="UTF-8"):
+        parse_assignments(["name=\udcff"])
+    with pytest.raises(ScenarioError, match="UTF-8"):
+        parse_vary(["name=a,\udcff"])
 
 
 def test_millions_of_cells_refused_fast(paper):

@@ -43,6 +43,9 @@ INS_S_PER_IMU_SAMPLE = 1.1e-6
 FUSION_S_PER_SAMPLE = {"mems": 3e-9, "mems+sm": 6e-8, "vn+mems+sm": 1.8e-7}
 ESKF_S_PER_IMU_SAMPLE = 4.5e-6
 CELL_OVERHEAD_S = 1e-3  # per cell and chunk (set-up, draws of the fix samples, statistics)
+# A batch's filters must fit the gain-sequence cache (fusion.linear.gain_sequence, 256
+# entries, up to ~2 per cell): beyond it every chunk recomputes them (4x slower measured).
+MAX_BATCH_CELLS = 100
 CONNECT_TIMEOUT_S = 15  # to an existing --scheduler
 FIELDS = tuple(RunStats.__dataclass_fields__)
 
@@ -81,9 +84,12 @@ def plan(grid: Grid, target_s: float = TARGET_CHUNK_S) -> list[Chunk]:
     group of cells with the same free-INS inputs, preferably all cells go into every
     chunk and the runs are cut into equal ranges that fit the target: the INS of a
     run is then computed exactly once, whatever the executor. Only when even a few
-    runs of all cells exceed the target are the cells split into batches, with
-    ranges wide enough to amortize the per-cell overhead and narrow enough to keep
-    the repeated INS share small. Deterministic in (grid, target_s).
+    runs of all cells exceed the target, or the group has more than
+    :data:`MAX_BATCH_CELLS` cells, are the cells split into batches, with ranges wide
+    enough to amortize the per-cell overhead and narrow enough to keep the repeated
+    INS share small (the INS cache usually avoids the repeat). Chunks are ordered
+    batch by batch, so that the per-process caches (INS of the run ranges, gain
+    sequences of the batch's filters) are reused. Deterministic in (grid, target_s).
     """
     if not (target_s > 0 and math.isfinite(target_s)):
         raise ScenarioError(f"chunk target = {target_s}: must be a finite number of seconds > 0")
@@ -96,32 +102,34 @@ def plan(grid: Grid, target_s: float = TARGET_CHUNK_S) -> list[Chunk]:
         costs = [run_cost_s(grid.cells[i].scenario) for i in members]
         ins_s = max(c[0] for c in costs)
         fusion_of = {i: c[1] for i, c in zip(members, costs)}
-        fusion_s = sum(fusion_of.values())
-        overhead_s = len(members) * CELL_OVERHEAD_S
         # batched width: per-cell overhead <= 10 % of a cell's work, repeated INS <= 10 % of a chunk
-        mean_fusion = max(fusion_s / len(members), 1e-12)
+        mean_fusion = max(sum(fusion_of.values()) / len(members), 1e-12)
         narrow = max(1, int(0.1 * target_s / ins_s)) if ins_s > 0 else runs
         batched_width = min(runs, max(1, min(math.ceil(10 * CELL_OVERHEAD_S / mean_fusion), narrow)))
-        whole_width = int((target_s - overhead_s) / (ins_s + fusion_s)) if target_s > overhead_s else 0
-        if whole_width >= min(runs, batched_width):
-            width, batches = min(runs, whole_width), [members]
-        else:
-            width, batches = batched_width, [[]]
-            room = target_s - width * ins_s
-            used = 0.0
-            for i in members:
-                need = CELL_OVERHEAD_S + width * fusion_of[i]
-                if batches[-1] and used + need > room:
-                    batches.append([])
-                    used = 0.0
-                batches[-1].append(i)
-                used += need
-        width = math.ceil(runs / math.ceil(runs / width))  # equal ranges
-        for start in range(0, runs, width):
-            stop = min(start + width, runs)
+        parts = math.ceil(len(members) / MAX_BATCH_CELLS)
+        size = math.ceil(len(members) / parts)
+        for part in (members[k : k + size] for k in range(0, len(members), size)):
+            fusion_s = sum(fusion_of[i] for i in part)
+            overhead_s = len(part) * CELL_OVERHEAD_S
+            whole_width = int((target_s - overhead_s) / (ins_s + fusion_s)) if target_s > overhead_s else 0
+            if whole_width >= batched_width:
+                width, batches = min(runs, whole_width), [part]
+            else:
+                width, batches = batched_width, [[]]
+                room, used = target_s - width * ins_s, 0.0
+                for i in part:
+                    need = CELL_OVERHEAD_S + width * fusion_of[i]
+                    if batches[-1] and used + need > room:
+                        batches.append([])
+                        used = 0.0
+                    batches[-1].append(i)
+                    used += need
+            width = math.ceil(runs / math.ceil(runs / width))  # equal ranges
             for batch in batches:
-                cost = (stop - start) * (ins_s + sum(fusion_of[i] for i in batch)) + len(batch) * CELL_OVERHEAD_S
-                chunks.append(Chunk(len(chunks), tuple(batch), start, stop, cost))
+                for start in range(0, runs, width):
+                    stop = min(start + width, runs)
+                    cost = (stop - start) * (ins_s + sum(fusion_of[i] for i in batch)) + len(batch) * CELL_OVERHEAD_S
+                    chunks.append(Chunk(len(chunks), tuple(batch), start, stop, cost))
     return chunks
 
 
