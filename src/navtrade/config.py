@@ -161,7 +161,7 @@ class Ins(_Strict):
 
 class MonteCarlo(_Strict):
     runs: Annotated[int, Field(ge=1, le=10_000_000)] = 30
-    seed: Annotated[int, Field(ge=0)] = 2024
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 2024  # stored as an int64 attribute
 
 
 class Scenario(_Strict):
@@ -271,10 +271,19 @@ def parse_value(text: str) -> Any:
         return text
 
 
+def _utf8(text: str, option: str) -> None:
+    """Command-line text must be UTF-8 (undecodable bytes arrive as lone surrogates)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ScenarioError(f"{option} {text!r}: not valid UTF-8 text") from None
+
+
 def parse_assignments(items: list[str] | None) -> dict[str, Any]:
     """``["sm.interval_s=50", "imu.grade=[1,2]"]`` -> ``{"sm.interval_s": 50, ...}``."""
     out: dict[str, Any] = {}
     for item in items or []:
+        _utf8(item, "--set")
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ScenarioError(f"--set {item!r}: expected KEY=VALUE, e.g. sm.interval_s=50")
