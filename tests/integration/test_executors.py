@@ -57,7 +57,7 @@ def test_chunk_size_follows_the_cost_model():
     costs = [c.cost_s for c in chunks]
     assert max(costs) <= 2 * executors.TARGET_CHUNK_S  # the first chunk of a run range also pays its INS
     assert np.median(costs) >= executors.TARGET_CHUNK_S / 3  # seconds, not milliseconds
-    assert 10 < executors.estimate_s(chunks) < 100  # 20 000 run-cells at ~1-2 ms
+    assert 5 < executors.estimate_s(chunks) < 60  # 250 INS runs at ~11 ms + 20 000 run-cells at ~0.5 ms
 
 
 @pytest.mark.parametrize("target_s", [0.002, 2.0])

@@ -36,15 +36,16 @@ EXECUTORS = ("local", "dask")
 TARGET_CHUNK_S = 2.0
 CONFIRM_ABOVE_S = 30 * 60  # a grid estimated above this (one core) needs --yes
 CONFIRM_ABOVE_CELLS = 100_000  # ... and so does one above this many cells (checked before building it)
-# Cost model, seconds per run (measured on the 2-core development machine, paper flight:
-# 10 000 IMU samples at 10 Hz, 10 000 output samples): free INS incl. IMU draws 10.8 ms,
-# mems 0.03 ms, mems+sm 0.6 ms, vn+mems+sm 1.8 ms, eskf 45 ms.
-INS_S_PER_IMU_SAMPLE = 1.1e-6
-FUSION_S_PER_SAMPLE = {"mems": 3e-9, "mems+sm": 6e-8, "vn+mems+sm": 1.8e-7}
-ESKF_S_PER_IMU_SAMPLE = 4.5e-6
-CELL_OVERHEAD_S = 1e-3  # per cell and chunk (set-up, draws of the fix samples, statistics)
+# Cost model, CPU seconds per run on one core of the 2-core development machine
+# (process time, paper flight: 10 000 IMU samples at 10 Hz, 10 000 output samples):
+# free INS incl. IMU draws 11.5 ms, mems 0.03 ms, mems+sm 0.45 ms, vn+mems+sm 0.4-0.8 ms
+# (0.8 at a 1 s SM interval), eskf 21 ms; 0.08 ms per cell and chunk besides.
+INS_S_PER_IMU_SAMPLE = 1.15e-6
+FUSION_S_PER_SAMPLE = {"mems": 3e-9, "mems+sm": 4.5e-8, "vn+mems+sm": 5e-8}
+ESKF_S_PER_IMU_SAMPLE = 2.1e-6
+CELL_OVERHEAD_S = 1e-4  # per cell and chunk (set-up, statistics)
 # A batch's filters must fit the gain-sequence cache (fusion.linear.gain_sequence, 256
-# entries, up to ~2 per cell): beyond it every chunk recomputes them (4x slower measured).
+# entries, up to ~2 per cell): beyond it every chunk recomputes them (3x slower measured).
 MAX_BATCH_CELLS = 100
 CONNECT_TIMEOUT_S = 15  # to an existing --scheduler
 FIELDS = tuple(RunStats.__dataclass_fields__)
