@@ -199,14 +199,19 @@ def sweep(
     workers: Annotated[Optional[int], typer.Option("--workers", help="Worker processes of the embedded LocalCluster (default: CPU count).")] = None,
     yes: Annotated[bool, typer.Option("--yes", help="Run a grid whose estimated cost exceeds the limit (30 min on one core).")] = False,
     chunk_s: Annotated[float, typer.Option("--chunk-s", hidden=True, help="Target seconds per chunk.")] = 2.0,
+    engine: EngineOpt = "mc",
 ) -> None:
-    """Monte Carlo metrics over a grid of scenario keys and fusion models."""
+    """Monte Carlo (or lincov) metrics over a grid of scenario keys and fusion models."""
     from navtrade.experiments import executors
     from navtrade.experiments import sweep as sweeps
 
     with user_errors():
         if not str(out).endswith((".nc", ".zarr")):
             raise ScenarioError(f"--out {out}: must end in .nc (netCDF) or .zarr (Zarr store)")
+        if engine not in ("mc", "lincov"):
+            raise ScenarioError(f"--engine {engine!r}: must be mc or lincov")
+        if engine == "lincov" and (executor != "local" or not str(out).endswith(".nc")):
+            raise ScenarioError("--engine lincov: runs in-process (--executor local) and writes a .nc file")
         if executor not in executors.EXECUTORS:
             raise ScenarioError(f"--executor {executor!r}: must be one of {', '.join(executors.EXECUTORS)}")
         if executor == "local" and (scheduler is not None or workers is not None):
@@ -226,8 +231,11 @@ def sweep(
                 f"{estimate_s / 60:.0f} min on one core (limit {executors.CONFIRM_ABOVE_S / 60:.0f} min): add --yes to run it"
             )
         with progress_bar("sweep cells", len(grid.cells), enabled=not json_) as advance:
-            ds = executors.run(grid, out, executor, scheduler, workers, chunk_s, progress=advance,
-                               log=lambda line: stderr.print(line, highlight=False, soft_wrap=True))
+            if engine == "lincov":
+                ds = sweeps.lincov_sweep(grid, progress=advance)
+            else:
+                ds = executors.run(grid, out, executor, scheduler, workers, chunk_s, progress=advance,
+                                   log=lambda line: stderr.print(line, highlight=False, soft_wrap=True))
     if str(out).endswith(".nc"):
         sweeps.write(ds, out)
     if json_:

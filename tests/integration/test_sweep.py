@@ -79,3 +79,14 @@ def test_cli_critical_json_contract():
     (row,) = json.loads(result.stdout)["results"]
     assert row["target_error_m"] == 30 and row["method"] == "direct"
     assert row["ci_low"] <= row["critical_accuracy_m"] <= row["ci_high"]
+
+
+def test_cli_lincov_sweep_matches_monte_carlo(tmp_path):
+    base = ["sweep", "--vary", "sm.interval_s=20,80", "--model", "mems+sm", "--model", "vn+mems+sm"]
+    assert runner.invoke(app, [*base, "--engine", "lincov", "--out", str(tmp_path / "l.nc")]).exit_code == 0
+    assert runner.invoke(app, [*base, "--runs", "100", "--out", str(tmp_path / "m.nc")]).exit_code == 0
+    exact = xr.open_dataset(tmp_path / "l.nc", engine="h5netcdf")
+    sampled = xr.open_dataset(tmp_path / "m.nc", engine="h5netcdf")
+    assert exact.attrs["engine"] == "lincov" and float(exact.se_mean_error_m.max()) == 0.0
+    # 100 runs: se ~0.3 %; the engines agree to well under 2 %
+    np.testing.assert_allclose(exact.mean_error_m, sampled.mean_error_m, rtol=0.02)

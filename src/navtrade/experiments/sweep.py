@@ -155,12 +155,29 @@ def cell_stats(
 
 
 def to_dataset(grid: Grid, stats: Sequence[RunStats]) -> xr.Dataset:
-    """Labelled metrics: one dimension per varied key plus ``model``."""
+    """Labelled Monte Carlo metrics: one dimension per varied key plus ``model``."""
+    return metrics_dataset(grid, [summarize(st) for st in stats], "mc")
+
+
+def lincov_sweep(grid: Grid, progress: Callable[[int], None] | None = None) -> xr.Dataset:
+    """The same Dataset from linear covariance analysis (``se_*`` are 0: no sampling)."""
+    from navtrade.analysis.critical import metrics_of
+
+    metrics = []
+    for cell in grid.cells:
+        metrics.append(metrics_of(cell.scenario, "lincov", std=True))
+        if progress:
+            progress(1)
+    return metrics_dataset(grid, metrics, "lincov")
+
+
+def metrics_dataset(grid: Grid, metrics: Sequence[dict], engine: str) -> xr.Dataset:
+    """Labelled metrics from one metrics dict per cell."""
     dims = tuple(grid.axes) + ("model",)
     arrays = {name: np.full(grid.shape, np.nan) for name in METRICS + STANDARD_ERRORS}
-    for cell, st in zip(grid.cells, stats):
-        for name, value in summarize(st).items():
-            arrays[name][cell.index] = value
+    for cell, values in zip(grid.cells, metrics):
+        for name in arrays:
+            arrays[name][cell.index] = values[name]
     coords = {key: values for key, values in grid.axes.items()} | {"model": list(grid.models)}
     data_vars = {
         name: (dims, arr, {"units": "m", "long_name": name.replace("_", " ")}) for name, arr in arrays.items()
@@ -174,7 +191,7 @@ def to_dataset(grid: Grid, stats: Sequence[RunStats]) -> xr.Dataset:
             "sweep_json": json.dumps(grid.definition()),
             "runs": grid.base.montecarlo.runs,
             "seed": grid.base.montecarlo.seed,
-            "engine": "mc",
+            "engine": engine,
         },
     )
 
