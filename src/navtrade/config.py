@@ -19,9 +19,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+# bounds keep every result finite: magnitudes beyond them are not physical in any unit used here
+Bounded = Annotated[float, Field(ge=-1e7, le=1e7)]
+Vec3 = Annotated[list[Bounded], Field(min_length=3, max_length=3)]
 PositiveS = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
+NonNegative = Annotated[float, Field(ge=0, le=1e9)]
 FUSION_MODELS = ("mems", "mems+sm", "vn+mems+sm", "eskf")
 MECHANIZATIONS = ("kinematic", "local-level")
 
@@ -88,7 +90,7 @@ class Imu(_Strict):
     datasheet white-noise densities.
     """
 
-    grade: NonNegative = 150.0
+    grade: Annotated[float, Field(ge=0, le=1e6)] = 150.0
     preset: str | None = None
     grade_unit_gyro_bias_dph: NonNegative = 0.104
     grade_unit_gyro_walk_dph: NonNegative = 0.0104
