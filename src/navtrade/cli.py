@@ -297,6 +297,17 @@ def _emit(results: list[dict], json_: bool, value_key: str) -> None:
     Console().print(table)
 
 
+def _finish_critical(found, value_key: str, out: Path | None, json_: bool) -> None:
+    """Table and figure to ``out``, then the results on stdout (JSON or a table)."""
+    results = [r.as_dict(value_key) for r in found]
+    if out is not None:
+        from navtrade import plots
+
+        stem = value_key.rsplit("_", 1)[0]
+        _write_critical(results, out, getattr(plots, stem)(results), stem)
+    _emit(results, json_, value_key)
+
+
 @critical_app.command("accuracy")
 def critical_accuracy_cmd(
     scenario: ScenarioArg = None,
@@ -326,12 +337,7 @@ def critical_accuracy_cmd(
     with progress_bar("critical accuracy", 0, enabled=not json_) as advance:
         with user_errors():
             found = critical.critical_accuracy(base, cases, targets, progress=advance, engine=engine)
-    results = [r.as_dict("critical_accuracy_m") for r in found]
-    if out is not None:
-        from navtrade import plots
-
-        _write_critical(results, out, plots.critical_accuracy(results), "critical_accuracy")
-    _emit(results, json_, "critical_accuracy_m")
+    _finish_critical(found, "critical_accuracy_m", out, json_)
 
 
 @critical_app.command("time")
@@ -364,12 +370,7 @@ def critical_time_cmd(
     with progress_bar("critical time", total, enabled=not json_) as advance:
         with user_errors():
             found = critical.critical_time(base, cases, grid, progress=advance, engine=engine)
-    results = [r.as_dict("critical_time_s") for r in found]
-    if out is not None:
-        from navtrade import plots
-
-        _write_critical(results, out, plots.critical_time(results), "critical_time")
-    _emit(results, json_, "critical_time_s")
+    _finish_critical(found, "critical_time_s", out, json_)
 
 
 @app.command()
