@@ -112,6 +112,8 @@ class RadiometricRanges:
     blur_sigma_px: float = 1.0  # maximum Gaussian blur std, px
     band_swap_p: float = 0.5  # training: probability that img uses another band than ref
     nir_share: float = 0.0  # training: share of pairs forced to visible <-> nir (scenes with nir)
+    lut_p: float = 0.0  # training: probability of a random non-monotonic intensity map (4 knots)
+    invert_p: float = 0.0  # training: probability of inverting the image's contrast
 
 
 def random_affine(rng: np.random.Generator, size: int, ranges: WarpRanges = WarpRanges(),
@@ -133,7 +135,13 @@ def radiometric(img: np.ndarray, rng: np.random.Generator, r: RadiometricRanges 
     """Gain, bias, gamma, blur and noise on an image in [0, 1]; result clipped to [0, 1]."""
     import cv2
 
-    x = np.clip(img, 0.0, 1.0) ** rng.uniform(*r.gamma)
+    x = np.clip(img, 0.0, 1.0)
+    # cross-modal augmentations; no random draw at all when off, so the test sets stay fixed
+    if r.lut_p > 0 and rng.uniform() < r.lut_p:
+        x = np.interp(x, np.linspace(0.0, 1.0, 4), rng.uniform(0.0, 1.0, 4)).astype(np.float32)
+    if r.invert_p > 0 and rng.uniform() < r.invert_p:
+        x = 1.0 - x
+    x = x ** rng.uniform(*r.gamma)
     x = x * rng.uniform(*r.gain) + rng.uniform(-r.bias, r.bias)
     sb = rng.uniform(0.0, r.blur_sigma_px)
     if sb > 0.3:
