@@ -77,3 +77,24 @@ def test_cli_module_imports_without_torch_or_opencv():
             "from navtrade.scenematch.cli import app; print(type(app).__name__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "Typer"
+
+
+@pytest.mark.parametrize("content, option", [
+    ('iterations = "many"\n', "--config"),
+    ("iterations = \n", "--config"),
+    ("[warp]\nspin = 3\n", "--config"),
+])
+def test_bad_config_file_is_one_line_exit_2(content, option, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(content)
+    res = runner.invoke(app, ["train", "--config", str(cfg), "--out", str(tmp_path / "x.pt")])
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1 and option in res.output
+
+
+def test_unreadable_checkpoint_is_one_line_exit_2(tmp_path):
+    pytest.importorskip("torch", reason="the network needs the vision extra: pip install 'navtrade[vision]'")
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    res = runner.invoke(app, ["eval", "--checkpoint", str(bad), "--limit", "2", "--out", str(tmp_path / "e")])
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1 and "--checkpoint" in res.output
+    assert "Traceback" not in res.output

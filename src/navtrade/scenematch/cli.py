@@ -60,8 +60,8 @@ def train(
 
     try:
         cfg = TrainConfig.from_toml(config, iterations=iterations, seed=seed, threads=threads)
-    except (ValueError, TypeError) as err:
-        _fail(f"--config: {err}")
+    except (ValueError, TypeError) as err:  # bad TOML, unknown key, wrong type
+        _fail(f"--config: {config}: {err}".splitlines()[0])
     out.parent.mkdir(parents=True, exist_ok=True)
     manifest = run_train(cfg, out, resume=resume, progress=sys.stderr.isatty())
     if ship is not None:
@@ -105,12 +105,16 @@ def eval_(
     from navtrade.scenematch.evaluate import evaluate, write
     from navtrade.scenematch.matchers import DEFAULT_CHECKPOINT
 
-    if matcher == "net" and checkpoint is None and not DEFAULT_CHECKPOINT.is_file():
-        _fail(f"--checkpoint: the shipped checkpoint {DEFAULT_CHECKPOINT} is missing; pass one")
-    try:
-        report = evaluate(matcher, pairs, checkpoint, pnp, limit, passes)
-    except (KeyError, RuntimeError) as err:  # e.g. a checkpoint of another format
-        _fail(f"--checkpoint: cannot use {checkpoint}: {err}")
+    if matcher == "net":
+        if checkpoint is None and not DEFAULT_CHECKPOINT.is_file():
+            _fail(f"--checkpoint: the shipped checkpoint {DEFAULT_CHECKPOINT} is missing; pass one")
+        from navtrade.scenematch.train import load_checkpoint
+
+        try:
+            load_checkpoint(checkpoint or DEFAULT_CHECKPOINT)
+        except Exception as err:  # any unreadable or foreign file: one line, no traceback
+            _fail(f"--checkpoint: cannot load {checkpoint or DEFAULT_CHECKPOINT}: {type(err).__name__}: {err}".splitlines()[0])
+    report = evaluate(matcher, pairs, checkpoint, pnp, limit, passes)
     j, m = write(report, out)
     if json_out:
         typer.echo(json.dumps(report, indent=2))

@@ -56,6 +56,20 @@ class TrainConfig:
         unknown = set(raw) - known
         if unknown:
             raise ValueError(f"unknown keys in {path}: {sorted(unknown)}")
+        defaults = cls()
+        for key, value in raw.items():
+            if key in ("warp", "radiometric"):
+                if not isinstance(value, dict):
+                    raise ValueError(f"[{key}] must be a table")
+                continue
+            d = getattr(defaults, key)
+            ok = (isinstance(value, bool) if isinstance(d, bool) else
+                  isinstance(value, int) and not isinstance(value, bool) if isinstance(d, int) else
+                  isinstance(value, (int, float)) and not isinstance(value, bool) if isinstance(d, float) else
+                  isinstance(value, list) if isinstance(d, tuple) else
+                  isinstance(value, str))
+            if not ok:
+                raise ValueError(f"{key} = {value!r}: expected {type(d).__name__ if d is not None else 'str'}")
         if "warp" in raw:
             raw["warp"] = smdata.WarpRanges(**raw["warp"])
         if "region_weights" in raw:
