@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from navtrade.scenematch.geometry import compose, px_to_theta, theta_to_px
+from navtrade.scenematch.geometry import compose, theta_to_px
 
 DEFAULT_CHECKPOINT = Path(__file__).with_name("assets") / "sm_tiny.pt"
 MATCHERS = ("net", "orb", "sift")
@@ -67,4 +67,4 @@ def get_matcher(name: str, checkpoint: str | Path | None = None, passes: int = 2
     raise ValueError(f"unknown matcher {name!r}; choose from {MATCHERS}")
 
 
-__all__ = ["NetMatcher", "get_matcher", "DEFAULT_CHECKPOINT", "MATCHERS", "px_to_theta"]
+__all__ = ["NetMatcher", "get_matcher", "DEFAULT_CHECKPOINT", "MATCHERS"]
