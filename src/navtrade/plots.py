@@ -76,7 +76,7 @@ def critical_accuracy(results: list[dict], ax=None):
 def critical_time(results: list[dict], ax=None):
     """Critical SM time against the first varied key, a line per other case and method (Fig. 7)."""
     fig, ax = _axes(ax)
-    keys = _case_key(results, {"method", "critical_time_s", "ci_low", "ci_high"})
+    keys = _case_key(results, {"method", "engine", "critical_time_s", "mc_critical_time_s", "ci_low", "ci_high"})
     x_key = keys[0]
     groups: dict[tuple, list[dict]] = {}
     for r in results:
