@@ -250,19 +250,27 @@ def write_manifest(ckpt: Path, slim_out: Path | None = None, n_pairs: int = 200)
         "evals_during_training": ck.get("evals", []),
         "test_metrics_single_pass": quick_eval(net, n_pairs),
     }
+    # fine-tuning phases: follow the init_from chain back to the run that started from scratch
+    lineage, total_it, total_pairs, total_t = [], ck["iteration"], ck["iteration"] * tc["batch"], ck["train_time_s"]
     parent = tc.get("init_from")
-    if parent and Path(parent).is_file():  # a fine-tuning phase: record what it started from
+    while parent and Path(parent).is_file():
         pk = torch.load(parent, map_location="cpu", weights_only=False)
         ptc = pk["train_config"]
-        manifest["initialized_from"] = {
+        lineage.append({
             "path": parent, "iterations_done": pk["iteration"], "batch": ptc["batch"],
             "train_time_s": pk["train_time_s"], "train_config": ptc,
             "loss_curve_px": pk["history"][:: max(1, len(pk["history"]) // 20)] + pk["history"][-1:],
             "evals_during_training": pk.get("evals", []),
-        }
-        manifest["total_iterations"] = pk["iteration"] + ck["iteration"]
-        manifest["total_pairs_seen"] = pk["iteration"] * ptc["batch"] + ck["iteration"] * tc["batch"]
-        manifest["total_train_time_s"] = pk["train_time_s"] + ck["train_time_s"]
+        })
+        total_it += pk["iteration"]
+        total_pairs += pk["iteration"] * ptc["batch"]
+        total_t += pk["train_time_s"]
+        parent = ptc.get("init_from")
+    if lineage:
+        manifest["initialized_from"] = lineage  # nearest phase first
+        manifest["total_iterations"] = total_it
+        manifest["total_pairs_seen"] = total_pairs
+        manifest["total_train_time_s"] = total_t
     if slim_out is not None:
         slim = {k: v for k, v in ck.items() if k != "optimizer"}
         slim["state_dict"] = {k: v.clone() for k, v in ck["state_dict"].items()}
