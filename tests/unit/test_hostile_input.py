@@ -64,15 +64,20 @@ def _finite_scenario_ok(scenario) -> None:
     scenario.model_dump_json()  # what a sweep stores must serialize
 
 
-@SETTINGS
-@given(st.dictionaries(st.sampled_from(KEYS), VALUES, max_size=3))
-def test_load_scenario_random_overrides(overrides):
+def _loads_or_refuses_in_one_line(overrides) -> None:
+    """A scenario either loads and is finite, or is refused with a one-line error."""
     try:
         scenario = load_scenario(overrides=overrides)
     except ScenarioError as err:
         assert "\n" not in str(err)
         return
     _finite_scenario_ok(scenario)
+
+
+@SETTINGS
+@given(st.dictionaries(st.sampled_from(KEYS), VALUES, max_size=3))
+def test_load_scenario_random_overrides(overrides):
+    _loads_or_refuses_in_one_line(overrides)
 
 
 @SETTINGS
@@ -83,12 +88,7 @@ def test_parse_assignments_random_text(items):
     except ScenarioError as err:
         assert "\n" not in str(err)
         return
-    try:
-        scenario = load_scenario(overrides=overrides)
-    except ScenarioError as err:
-        assert "\n" not in str(err)
-        return
-    _finite_scenario_ok(scenario)
+    _loads_or_refuses_in_one_line(overrides)
 
 
 @SETTINGS
