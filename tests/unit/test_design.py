@@ -162,3 +162,53 @@ def test_the_front_figure_skips_a_monte_carlo_interval_with_an_open_end():
     fig = plots.design_front({"rows": rows, "pareto": front, "target_error_m": 30.0, "metric": "p95",
                               "combinations": 1, "runs": 4, "seed": 1})
     assert fig.axes[0].get_ylabel().endswith("[m]")  # drawn, no TypeError on the open end
+
+
+ESKF_CATALOG = """
+[design]
+runs = 4
+sm_interval_s = [20, 60]
+
+[[imu]]
+name = "paper k=150"
+cost = 100
+grade = 150.0
+
+[[matcher]]
+name = "m20"
+cost = 0
+accuracy_m = 20.0
+
+[[vo]]
+name = "off"
+cost = 0
+enabled = false
+
+[[vo]]
+name = "on"
+cost = 150
+enabled = true
+
+[[fusion]]
+model = "mems+sm"
+
+[[fusion]]
+model = "eskf"
+"""
+
+
+def test_worker_processes_give_the_same_answer_to_the_bit(tmp_path):
+    path = tmp_path / "catalog.toml"
+    path.write_text(ESKF_CATALOG)
+    catalog = design.load_catalog(path)
+    serial, pooled = (design.run_design(catalog, tmp_path, TARGET_M, workers=w) for w in (1, 2))
+    for result in (serial, pooled):
+        result.pop("timing_s")
+    assert serial == pooled  # every row, the front and each bisection: floats compared exactly
+    assert {r["model"] for r in serial["rows"]} == {"mems+sm", "eskf"} and serial["combinations"] == 6
+    for r in serial["rows"]:  # each combination is the one evaluated on its own
+        if r["model"] == "eskf":
+            sc = load_scenario(overrides={"imu.grade": 150.0, "sm.accuracy_m": 20.0, "fusion.model": "eskf",
+                                          "vo.enabled": r["vo"] == "on", "sm.interval_s": r["sm_interval_s"],
+                                          "montecarlo.runs": 4})
+            assert r["error_m"] == metrics_of(sc, "mc")["mean_error_m"]

@@ -21,6 +21,14 @@ with the same IMU see the same IMU noise, and differences between them are not
 sampling noise. Feasibility and the front use the screening value (exact where
 lincov screened); the Monte Carlo value and interval stand beside it.
 
+Work. Every evaluation is independent of the others (each run's numbers depend only
+on the seed, the noise source and the run index), so :func:`run_design` spreads them
+over worker processes (``workers``, by default the cores this process may use): the
+combinations sharing an IMU go to one task (they share the truth, the free INS and
+the IMU draws), an ESKF task holds the combinations of one IMU and VO option (their
+covariance passes differ only in the SM settings), and each pair's longest-interval
+bisection is one task. The answers are the same to the bit for any number of workers.
+
 Pairing rules: a VO option that is on goes with the models that use VO
 (:data:`VO_MODELS`), off (``vo.enabled = false``) with those that run without it (all
 but ``vn+mems+sm``, the VO cascade: the ESKF then fuses the SM fixes alone); an SM
@@ -31,9 +39,13 @@ than it is computed).
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import multiprocessing
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -43,9 +55,10 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from scipy.stats import binom
 
 from navtrade.analysis.critical import Z95
-from navtrade.analysis.inverse import describe, first_crossing
+from navtrade.analysis.inverse import Crossing, describe, first_crossing
 from navtrade.analysis.metrics import RunStats
 from navtrade.config import FUSION_MODELS, Scenario, ScenarioError, load_scenario, read_toml, sm_overrides_from_eval
+from navtrade.experiments import plan
 from navtrade.experiments.engines import metrics_of
 from navtrade.experiments.sweep import Cell, cell_stats, parse_spec
 
@@ -269,39 +282,94 @@ def lincov_value(scenario: Scenario, metric: str) -> Value | str:
         return str(err)
 
 
-class Evaluator:
-    """Memoized metric of a scenario by either engine (Monte Carlo cells share one seed)."""
+def available_workers() -> int:
+    """The cores this process may use (its CPU affinity): the default number of worker processes."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform
+        return os.cpu_count() or 1
 
-    def __init__(self, metric: str, progress: Callable[[int], None] | None = None):
+
+def _lincov_task(scenarios_json: Sequence[str], metric: str) -> list[Value | str]:
+    """Lincov values (or refusals) of a batch of scenarios (one task; JSON: an exact round trip)."""
+    return [lincov_value(Scenario.model_validate_json(s), metric) for s in scenarios_json]
+
+
+def _mc_task(scenarios_json: Sequence[str]) -> list[RunStats]:
+    """Per-run statistics of a batch of cells (cells sharing the free INS share it)."""
+    scenarios = [Scenario.model_validate_json(s) for s in scenarios_json]
+    return cell_stats([Cell((i,), s.fusion.model, s) for i, s in enumerate(scenarios)])
+
+
+def _batches(scenarios: dict[str, Scenario]) -> list[list[str]]:
+    """The scenario keys cut into tasks, the dearest first: ESKF cells per IMU and VO option
+    (their covariance passes differ only in the SM settings: the same system and noise
+    matrices, docs/design.md), the linear cells per free INS (trajectory, IMU, seed, runs)."""
+    groups: dict[tuple, list[str]] = {}
+    for key, s in scenarios.items():
+        if s.fusion.model == "eskf":
+            group = (0, s.trajectory.model_dump_json(), s.imu.model_dump_json(), s.vo.model_dump_json())
+        else:
+            group = (1, s.trajectory.model_dump_json(), s.imu.model_dump_json(), s.ins.mechanization,
+                     s.montecarlo.model_dump_json())
+        groups.setdefault(group, []).append(key)
+    return [groups[g] for g in sorted(groups, key=lambda g: g[0])]  # stable: catalog order within a kind
+
+
+class Evaluator:
+    """Memoized metric of a scenario by either engine (Monte Carlo cells share one seed).
+
+    ``pool``: worker processes that evaluate batches (None: in this process).
+    """
+
+    def __init__(self, metric: str, progress: Callable[[int], None] | None = None, pool: Executor | None = None):
         self.metric = metric
         self.progress = progress
+        self.pool = pool
         self._mc: dict[str, Value] = {}
         self._lincov: dict[str, Value | str] = {}
 
+    def _map(self, task: Callable, batches: list[list[str]], *args) -> list[list]:
+        """``task(batch, *args)`` of each batch (in the pool where there is one), in batch order."""
+        if self.pool is None or len(batches) < 2:
+            out = []
+            for batch in batches:
+                out.append(task(batch, *args))
+                if self.progress:
+                    self.progress(len(batch))
+            return out
+        futures = {self.pool.submit(task, batch, *args): len(batch) for batch in batches}
+        for done in as_completed(futures):
+            if self.progress:
+                self.progress(futures[done])
+        return [f.result() for f in futures]
+
+    def lincov_many(self, scenarios: Sequence[Scenario]) -> list[Value | str]:
+        """Lincov values (or why lincov does not apply), the missing ones in batches per IMU."""
+        keys = [s.model_dump_json() for s in scenarios]
+        todo: dict[str, list[str]] = {}
+        for key, s in zip(keys, scenarios):
+            if key not in self._lincov:
+                group = todo.setdefault(s.imu.model_dump_json(), [])
+                if key not in group:
+                    group.append(key)
+        batches = list(todo.values())
+        for batch, values in zip(batches, self._map(_lincov_task, batches, self.metric)):
+            self._lincov.update(zip(batch, values))
+        return [self._lincov[k] for k in keys]
+
     def lincov(self, scenario: Scenario) -> Value | str:
         """The lincov value, or the reason it does not apply."""
-        key = scenario.model_dump_json()
-        if key not in self._lincov:
-            self._lincov[key] = lincov_value(scenario, self.metric)
-            if self.progress:
-                self.progress(1)
-        return self._lincov[key]
+        return self.lincov_many([scenario])[0]
 
-    def mc(self, scenarios: list[Scenario]) -> list[Value]:
-        """Monte Carlo values, the missing ones in one batch (cells sharing the INS share it)."""
+    def mc(self, scenarios: Sequence[Scenario]) -> list[Value]:
+        """Monte Carlo values, the missing ones in batches (cells sharing the INS share it)."""
         keys = [s.model_dump_json() for s in scenarios]
         todo = {k: s for k, s in zip(keys, scenarios) if k not in self._mc}
-        cells = [Cell((i,), s.fusion.model, s) for i, s in enumerate(todo.values())]
-        for key, stats in zip(todo, cell_stats(cells)):
-            self._mc[key] = metric_from_runs(stats, self.metric)
-            if self.progress:
-                self.progress(1)
+        batches = _batches(todo)
+        for batch, stats in zip(batches, self._map(_mc_task, batches)):
+            self._mc.update((k, metric_from_runs(st, self.metric)) for k, st in zip(batch, stats))
         return [self._mc[k] for k in keys]
-
-    def screen(self, scenario: Scenario) -> tuple[str, Value]:
-        """(engine, value): lincov where it is exact, else Monte Carlo."""
-        exact = self.lincov(scenario)
-        return ("lincov", exact) if isinstance(exact, Value) else ("mc", self.mc([scenario])[0])
 
 
 def pareto_front(costs: np.ndarray, errors: np.ndarray) -> np.ndarray:
@@ -315,19 +383,46 @@ def pareto_front(costs: np.ndarray, errors: np.ndarray) -> np.ndarray:
     return np.array(front, int)
 
 
+POOL_ABOVE_S = 30.0
+"""Estimated single-core seconds above which :func:`run_design` uses worker processes by
+default (each one's start, its imports and its own caches, costs a few seconds)."""
+
+
+def estimate_s(combos: Sequence[Combination]) -> float:
+    """Estimated single-core seconds of screening the combinations (the cost model of
+    :mod:`navtrade.experiments.plan`; confirmation and bisection come on top)."""
+    return plan.fixed_cost_s(c.scenario for c in combos) + sum(
+        plan.scenario_cost_s(c.scenario) - plan.fixed_cost_s([c.scenario]) for c in combos)
+
+
 def run_design(catalog: Catalog, folder: Path, target_m: float, metric: str = "mean",
-               progress: Callable[[int], None] | None = None, log: Callable[[str], None] | None = None) -> dict:
-    """Evaluate the catalog; the answer as one JSON-ready dict (see the module docstring)."""
+               progress: Callable[[int], None] | None = None, workers: int | None = None) -> dict:
+    """Evaluate the catalog; the answer as one JSON-ready dict (see the module docstring).
+
+    ``workers``: worker processes (1: all in this process; default: :func:`available_workers`
+    where :func:`estimate_s` exceeds :data:`POOL_ABOVE_S`, else 1); the answer does not depend on it.
+    """
     if metric not in METRICS:
         raise ScenarioError(f"--metric {metric!r}: must be one of {', '.join(METRICS)}")
+    if workers is not None and workers < 1:
+        raise ScenarioError(f"workers = {workers}: must be >= 1")
     combos = combinations(catalog, folder)
-    ev = Evaluator(metric, progress)
+    if workers is None:  # a worker's start (imports) is worth it only for a long design
+        workers = available_workers() if estimate_s(combos) > POOL_ABOVE_S else 1
+    if workers == 1:
+        return _run_design(combos, catalog, target_m, Evaluator(metric, progress))
+    # spawned, not forked: a fork would copy numba's thread pool and this process's locks
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return _run_design(combos, catalog, target_m, Evaluator(metric, progress, pool))
+
+
+def _run_design(combos: list[Combination], catalog: Catalog, target_m: float, ev: Evaluator) -> dict:
+    metric = ev.metric
     start = time.perf_counter()
-    screened = [None] * len(combos)
-    lincov_rows = [i for i, c in enumerate(combos) if isinstance(ev.lincov(c.scenario), Value)]
+    lincov = ev.lincov_many([c.scenario for c in combos])
+    lincov_rows = [i for i, value in enumerate(lincov) if isinstance(value, Value)]
     lincov_s = time.perf_counter() - start
-    for i in lincov_rows:
-        screened[i] = ("lincov", ev.lincov(combos[i].scenario))
+    screened = [("lincov", value) if isinstance(value, Value) else None for value in lincov]
     mc_rows = [i for i in range(len(combos)) if screened[i] is None]
     for i, value in zip(mc_rows, ev.mc([combos[i].scenario for i in mc_rows])):
         screened[i] = ("mc", value)
@@ -353,15 +448,40 @@ def run_design(catalog: Catalog, folder: Path, target_m: float, metric: str = "m
         rows.append(row)
     cheapest = min((r for r in rows if r["feasible"]), key=lambda r: (r["cost"], r["error_m"]), default=None)
     longest = _longest_intervals(combos, screened, feasible, target_m, ev)
+    longest_s = time.perf_counter() - start - screen_s - confirm_s
     return {
         "target_error_m": target_m, "metric": metric, "metric_key": METRICS[metric],
         "runs": catalog.design.runs, "seed": catalog.design.seed,
         "combinations": len(combos), "lincov_screened": len(lincov_rows), "mc_screened": len(mc_rows),
         "mc_confirmed": len(confirm), "feasible": int(feasible.sum()),
         "disagreements": sum(bool(r.get("disagree")) for r in rows),
-        "timing_s": {"lincov_screening": lincov_s, "screening": screen_s, "mc_confirmation": confirm_s},
+        "timing_s": {"lincov_screening": lincov_s, "screening": screen_s, "mc_confirmation": confirm_s,
+                     "longest_intervals": longest_s},
         "cheapest": cheapest, "pareto": [rows[i] for i in front], "longest_interval": longest, "rows": rows,
     }
+
+
+def _crossing(ev: Evaluator, scenario: Scenario, engine: str, known: dict[float, float], target_m: float) -> Crossing:
+    """The first crossing of one pair's curve: its grid values ``known`` (interval s -> error m)
+    and, inside the first cell that misses, bisection by ``engine`` (new values added to ``known``)."""
+    def curve(t: float) -> float:
+        if t not in known:
+            s = scenario.with_overrides({"sm.interval_s": t})
+            known[t] = (ev.lincov(s) if engine == "lincov" else ev.mc([s])[0]).error_m
+        return known[t]
+
+    return first_crossing(curve, sorted(known), target_m, scenario.trajectory.step_s)
+
+
+def _crossing_task(pairs: Sequence[str], metric: str, target_m: float) -> list[Crossing]:
+    """Worker: the first crossings of a batch of pairs, each ``(scenario JSON, engine, known)`` as JSON."""
+    ev = Evaluator(metric)
+    out = []
+    for text in pairs:
+        scenario_json, engine, known = json.loads(text)
+        known = {float(t): float(e) for t, e in known}
+        out.append(_crossing(ev, Scenario.model_validate_json(scenario_json), engine, known, target_m))
+    return out
 
 
 def _longest_intervals(combos, screened, feasible, target_m: float, ev: Evaluator) -> list[dict]:
@@ -370,27 +490,24 @@ def _longest_intervals(combos, screened, feasible, target_m: float, ev: Evaluato
     for i, c in enumerate(combos):
         pairs.setdefault(c.pair, []).append(i)
     feasible_pairs = {(combos[i].imu, combos[i].matcher) for i in np.flatnonzero(feasible)}
-    out = []
+    todo = {}
     for pair, members in pairs.items():
-        if pair[:2] not in feasible_pairs:
-            continue
-        members.sort(key=lambda i: combos[i].sm_interval_s)
-        grid = [combos[i].sm_interval_s for i in members]
-        engine = screened[members[0]][0]
-        scenario = combos[members[0]].scenario
-        known = {combos[i].sm_interval_s: screened[i][1].error_m for i in members}
-
-        def curve(t: float) -> float:
-            if t not in known:
-                s = scenario.with_overrides({"sm.interval_s": t})
-                known[t] = (ev.lincov(s) if engine == "lincov" else ev.mc([s])[0]).error_m
-            return known[t]
-
-        found = first_crossing(curve, grid, target_m, scenario.trajectory.step_s)
+        if pair[:2] in feasible_pairs:
+            members.sort(key=lambda i: combos[i].sm_interval_s)
+            known = [(combos[i].sm_interval_s, screened[i][1].error_m) for i in members]
+            # repr round trip: the floats arrive exact
+            todo[pair] = json.dumps([combos[members[0]].scenario.model_dump_json(), screened[members[0]][0], known])
+    # a bisection's evaluations depend on each other: one pair per task, the ESKF's (dearest) first
+    order = sorted(todo, key=lambda pair: pair[3] != "eskf")
+    batches = [[todo[pair]] for pair in order]
+    found = dict(zip(order, (r[0] for r in ev._map(_crossing_task, batches, ev.metric, target_m))))
+    out = []
+    for pair in todo:
+        grid = [combos[i].sm_interval_s for i in pairs[pair]]
         row = dict(zip(("imu", "matcher", "vo", "model"), pair)) | {
-            "longest_interval_s": found.value, "status": found.status, "engine": engine, "monotone": found.monotone,
-            "range_s": [grid[0], grid[-1]]}
-        note = describe("sm.interval_s", "s", grid, found)
+            "longest_interval_s": found[pair].value, "status": found[pair].status, "engine": screened[pairs[pair][0]][0],
+            "monotone": found[pair].monotone, "range_s": [grid[0], grid[-1]]}
+        note = describe("sm.interval_s", "s", grid, found[pair])
         if note:
             row["note"] = note
         out.append(row)
