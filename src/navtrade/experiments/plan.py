@@ -30,7 +30,10 @@ CONFIRM_ABOVE_CELLS = 100_000  # ... and so does one above this many cells (chec
 # 0.5 ms, eskf 6 ms per run plus 0.65 s for its covariance pass; 0.1 ms per cell and chunk.
 INS_S_PER_IMU_SAMPLE = 3.4e-7
 FUSION_S_PER_SAMPLE = {"mems": 3e-9, "mems+sm": 4.5e-8, "vn+mems+sm": 5e-8}
-ESKF_S_PER_IMU_SAMPLE = 6e-7
+# the ESKF's 6 ms: 28 % propagation, the rest its 1000 VO + baro updates (a run without VO,
+# vo.enabled = false, measured 0.28 of one with it)
+ESKF_S_PER_IMU_SAMPLE = 1.7e-7
+ESKF_S_PER_VO_EPOCH = 4.3e-6
 CELL_OVERHEAD_S = 1e-4  # per cell and chunk (set-up, statistics)
 # Setting up one run's random stream (noise.generator: a SeedSequence child and a Generator)
 # costs ~0.015 ms whatever the flight: it dominates short flights.
@@ -74,7 +77,8 @@ def run_cost_s(scenario: Scenario) -> tuple[float, float]:
     model = scenario.fusion.model
     streams = STREAMS_PER_RUN[model]
     if model == "eskf":
-        return 0.0, ESKF_S_PER_IMU_SAMPLE * imu_samples + (2 + streams) * STREAM_S_PER_RUN
+        vo_epochs = scenario.trajectory.duration_s / scenario.vo.period_s if scenario.vo.enabled else 0.0
+        return 0.0, ESKF_S_PER_IMU_SAMPLE * imu_samples + ESKF_S_PER_VO_EPOCH * vo_epochs + (2 + streams) * STREAM_S_PER_RUN
     ins_s = INS_S_PER_IMU_SAMPLE * imu_samples + 2 * STREAM_S_PER_RUN  # gyro and accelerometer draws
     return ins_s, FUSION_S_PER_SAMPLE[model] * samples + streams * STREAM_S_PER_RUN
 
