@@ -7,7 +7,10 @@ Prints, for the paper preset (10 000 IMU steps per run):
   (``ins.navigate``, all runs at once), per mechanization, and their largest difference;
 * ``montecarlo.simulate`` (what ``navtrade run`` calls) per run by model and mechanization,
   amortized over ``--runs`` runs (the truth and the gains, shared by all runs, computed
-  first), and the reference INS alone divided by it (a lower bound of the full speed-up);
+  first), beside the whole run of the model done one step at a time
+  (``bench/reference.py``: IMU errors, INS, each filter's predict at every sample and its
+  updates; median of 3 runs, checked equal to the package's errors) and their ratio; wgs84
+  against the local-level reference (there is no per-step wgs84 reference: a lower bound);
 * peak memory (RSS) of ``navtrade run`` in a fresh process per model and run count;
 * compile time on the first call (empty numba cache) against a cached first call;
 * CLI start-up: median wall and CPU seconds of ``navtrade --help`` / ``run --help``;
@@ -32,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import navtrade
+import reference as per_step  # bench/reference.py
 from navtrade import ins
 from navtrade.experiments import montecarlo as mc
 from navtrade.sensors import imu as imu_model
@@ -42,36 +46,6 @@ MODELS = ("mems", "mems+sm", "vn+mems+sm", "eskf")
 BEFORE = "1986420"
 COMMANDS = ("reproduce --out {out}", "critical accuracy --json", "critical time --json",
             "critical interval --target-error-m 50 --json", "critical grade --target-error-m 50 --json")
-G_N_MPS2 = np.array([0.0, 0.0, 9.80665])
-
-
-def reference_rotation(rotvec):
-    """Rodrigues' formula for one rotation vector (rad) -> (3, 3)."""
-    angle = np.linalg.norm(rotvec)
-    K = np.array([[0.0, -rotvec[2], rotvec[1]], [rotvec[2], 0.0, -rotvec[0]], [-rotvec[1], rotvec[0], 0.0]])
-    if angle < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(angle) / angle * K + (1.0 - np.cos(angle)) / angle**2 * K @ K
-
-
-def reference_run(mechanization, C0, v0, p0, dtheta, dv, h):
-    """One run, one IMU step at a time: positions (steps + 1, 3), m."""
-    C, v, p = C0.copy(), v0.copy(), p0.copy()
-    v_n = C @ v if mechanization == "kinematic" else v
-    out = [p.copy()]
-    for k in range(len(dtheta)):
-        if mechanization == "kinematic":
-            C = C @ reference_rotation(dtheta[k])
-            v = v + dv[k]
-            v_next = C @ v
-        else:
-            v_next = v + C @ reference_rotation(0.5 * dtheta[k]) @ dv[k] + G_N_MPS2 * h
-            C = C @ reference_rotation(dtheta[k])
-            v = v_next
-        p = p + 0.5 * h * (v_n + v_next)
-        v_n = v_next
-        out.append(p.copy())
-    return np.array(out)
 
 
 def ins_costs(runs):
@@ -92,7 +66,7 @@ def ins_costs(runs):
             worst = 0.0
             for r in range(3):
                 t = time.perf_counter()
-                reference = reference_run(name, C0, v0, p0, truth.delta_theta_b + gyro[r], truth.delta_v_b + accel[r],
+                reference = per_step.ins_run(name, C0, v0, p0, truth.delta_theta_b + gyro[r], truth.delta_v_b + accel[r],
                                           truth.imu_step_s)
                 times.append(time.perf_counter() - t)
                 compiled = ins.integrate(truth, gyro[r : r + 1], accel[r : r + 1]).position[0]
@@ -101,6 +75,19 @@ def ins_costs(runs):
         ins.navigate(truth, model, every=truth.step_ratio, attitude=False)
         rows[name] = statistics.median(times) if times else float("nan"), (time.perf_counter() - t) / runs, worst
     return rows
+
+
+def model_reference(model, mechanization):
+    """Per-run seconds of the per-step reference of a model (median of 3 runs) and the largest
+    difference of its position errors from the package's, m."""
+    scenario = navtrade.load_scenario().with_overrides({"fusion.model": model, "ins.mechanization": mechanization})
+    times, worst = [], 0.0
+    for r in range(3):
+        clock = {}
+        errors_n = per_step.run(scenario, r, clock)
+        times.append(sum(clock.values()))
+        worst = max(worst, float(np.abs(errors_n - mc.position_errors(scenario, np.array([r]))[0]).max()))
+    return statistics.median(times), worst
 
 
 def simulate_cost(model, mechanization, runs):
@@ -186,16 +173,17 @@ def main():
     costs = ins_costs(opts.runs)
     for name, (reference, compiled, worst) in costs.items():
         print(f"{name:14s} {1e3 * reference:13.1f} {1e3 * compiled:12.3f} {reference / compiled:8.0f} {worst:11.2e}")
-    reference = {name: row[0] for name, row in costs.items()}
-    reference["wgs84"] = reference["local-level"]  # no wgs84 reference: the local-level one, a lower bound
 
-    print(f"\nnavtrade run (montecarlo.simulate) per run, amortized over {opts.runs} runs "
-          "(ratio: reference INS alone / simulate; wgs84 against the local-level reference)")
-    print(f"{'model':12s} {'mechanization':14s} {'ms/run':>8s} {'ratio':>8s}")
+    print(f"\nnavtrade run (montecarlo.simulate) per run, amortized over {opts.runs} runs, against the model "
+          "run one step at a time (bench/reference.py; wgs84 against the local-level reference)")
+    print(f"{'model':12s} {'mechanization':14s} {'reference ms':>13s} {'ms/run':>8s} {'ratio':>8s} {'max |dp| m':>11s}")
     for model in MODELS:
+        references = {name: model_reference(model, name) for name in MECHANIZATIONS if name != "wgs84"}
+        references["wgs84"] = (references["local-level"][0], float("nan"))
         for name in MECHANIZATIONS:
             cost = simulate_cost(model, name, opts.runs)
-            print(f"{model:12s} {name:14s} {1e3 * cost:8.2f} {reference[name] / cost:8.0f}")
+            ref, worst = references[name]
+            print(f"{model:12s} {name:14s} {1e3 * ref:13.1f} {1e3 * cost:8.2f} {ref / cost:8.0f} {worst:11.2e}")
 
     print(f"\npeak memory of navtrade run (paper preset) in a fresh process, load average {os.getloadavg()[0]:.1f}")
     for model in ("mems+sm", "vn+mems+sm", "eskf"):
