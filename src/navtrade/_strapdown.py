@@ -39,20 +39,26 @@ from navtrade.units import G0_MPS2
 for _function in (earth.radii_m, earth.normal_gravity_mps2, earth.strapdown_step_terms):
     register_jitable(_function)
 
-_SMALL_ANGLE_RAD = 1e-3  # below it sin(a/2)/a by its Taylor series (as scipy's from_rotvec)
+_SERIES_ANGLE2_RAD2 = 1e-4
+"""Below this squared angle (|a| <= 0.01 rad a step: rates up to 5.7 deg/s at 10 Hz, 57 deg/s
+at 100 Hz) sin(a/2)/a and cos(a/2) by their Taylor series to a^8: the first term left out is
+below 1e-29 of the sum, far under rounding, and the step needs no square root, sine or cosine."""
 
 
 @njit(cache=True, inline="always")
 def _rotation(x, y, z, out):
     """``out = exp([(x, y, z) x])`` through the unit quaternion, as scipy's
-    ``Rotation.from_rotvec(...).as_matrix()`` computes it (the truth's primitive)."""
+    ``Rotation.from_rotvec(...).as_matrix()`` computes it (the truth's primitive), to rounding."""
     angle2 = x * x + y * y + z * z
-    angle = np.sqrt(angle2)
-    if angle <= _SMALL_ANGLE_RAD:
-        scale = 0.5 - angle2 / 48.0 + angle2 * angle2 / 3840.0
+    if angle2 <= _SERIES_ANGLE2_RAD2:
+        a4 = angle2 * angle2
+        scale = 0.5 - angle2 / 48.0 + a4 / 3840.0 - a4 * angle2 / 645120.0 + a4 * a4 / 185794560.0
+        qw = 1.0 - angle2 / 8.0 + a4 / 384.0 - a4 * angle2 / 46080.0 + a4 * a4 / 10321920.0
     else:
+        angle = np.sqrt(angle2)
         scale = np.sin(0.5 * angle) / angle
-    qx, qy, qz, qw = scale * x, scale * y, scale * z, np.cos(0.5 * angle)
+        qw = np.cos(0.5 * angle)
+    qx, qy, qz = scale * x, scale * y, scale * z
     x2, y2, z2, w2 = qx * qx, qy * qy, qz * qz, qw * qw
     xy, zw, xz, yw, yz, xw = qx * qy, qz * qw, qx * qz, qy * qw, qy * qz, qx * qw
     out[0, 0], out[0, 1], out[0, 2] = x2 - y2 - z2 + w2, 2.0 * (xy - zw), 2.0 * (xz + yw)
