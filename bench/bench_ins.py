@@ -14,7 +14,7 @@ Prints, for the paper preset (10 000 IMU steps per run):
 * peak memory (RSS) of ``navtrade run`` in a fresh process per model and run count;
 * compile time on the first call (empty numba cache) against a cached first call;
 * CLI start-up: median wall and CPU seconds of ``navtrade --help`` / ``run --help``;
-* with ``--before REV``: wall seconds of whole commands (``--commands``, default the full
+* with ``--before REV``: wall and CPU seconds of whole commands (``--commands``, default the full
   ``reproduce`` and the critical-value commands) at git revision REV, checked out in a
   temporary ``git worktree``, and at this tree, one after the other in this run.
 
@@ -42,6 +42,7 @@ from navtrade.sensors import imu as imu_model
 
 MECHANIZATIONS = ("kinematic", "local-level", "wgs84")
 MODELS = ("mems", "mems+sm", "vn+mems+sm", "eskf")
+SECTIONS = ("ins", "run", "memory", "compile", "startup")
 # the revision before issue 13 (parent of its first commit, 25ed3f6)
 BEFORE = "1986420"
 COMMANDS = ("reproduce --out {out}", "critical accuracy --json", "critical time --json",
@@ -121,25 +122,26 @@ def first_call_s(cache_dir):
     return float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout)
 
 
+def _timed_child(args, **kwargs) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system) of one child process."""
+    before, t = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    subprocess.run(args, check=True, capture_output=True, **kwargs)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+
+
 def startup_s(args, repeats=9):
-    wall, cpu = [], []
-    for _ in range(repeats):
-        before, t = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
-        subprocess.run([sys.executable, "-m", "navtrade", *args], check=True, capture_output=True)
-        wall.append(time.perf_counter() - t)
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    wall, cpu = zip(*(_timed_child([sys.executable, "-m", "navtrade", *args]) for _ in range(repeats)))
     return statistics.median(wall), statistics.median(cpu)
 
 
-def command_s(src: Path, command: str) -> float:
-    """Wall seconds of one ``navtrade`` command run from the package at ``src``."""
+def command_s(src: Path, command: str) -> tuple[float, float]:
+    """Wall and CPU seconds of one ``navtrade`` command run from the package at ``src``."""
     with tempfile.TemporaryDirectory() as out:
         env = {**os.environ, "PYTHONPATH": str(src)}
         args = shlex.split(command.format(out=Path(out) / "report"))
-        t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "navtrade", *args], env=env, check=True, capture_output=True, cwd=out)
-        return time.perf_counter() - t
+        return _timed_child([sys.executable, "-m", "navtrade", *args], env=env, cwd=out)
 
 
 def before_after(revision: str, commands) -> None:
@@ -149,12 +151,13 @@ def before_after(revision: str, commands) -> None:
         subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", str(tree), revision], check=True,
                        capture_output=True)
         try:
-            print(f"\nwhole commands, wall s: before = {revision} (git worktree), after = this tree; load average "
+            print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; load average "
                   f"{os.getloadavg()[0]:.1f}")
-            print(f"{'command':50s} {'before s':>9s} {'after s':>9s} {'speed-up':>9s}")
+            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s}")
             for command in commands:
-                before, after = command_s(tree / "src", command), command_s(here / "src", command)
-                print(f"{command.replace(' --out {out}', ''):50s} {before:9.1f} {after:9.1f} {before / after:8.1f}x")
+                (wall0, cpu0), (wall1, cpu1) = command_s(tree / "src", command), command_s(here / "src", command)
+                print(f"{command.replace(' --out {out}', ''):46s} {wall0:6.1f} {cpu0:6.1f} {wall1:6.1f} {cpu1:6.1f} "
+                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x")
         finally:
             subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(tree)], check=True)
 
@@ -165,41 +168,53 @@ def main():
     parser.add_argument("--memory-runs", type=int, nargs="*", default=[1000, 10_000])
     parser.add_argument("--before", help=f"git revision to time whole commands against (the pre-issue-13 one: {BEFORE})")
     parser.add_argument("--commands", nargs="*", default=list(COMMANDS), help="navtrade commands for --before")
+    parser.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=SECTIONS, help="what to measure")
     opts = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {opts.runs} runs")
 
+    if "ins" in opts.sections:
+        ins_table(opts.runs)
+    if "run" in opts.sections:
+        run_table(opts.runs)
+    if "memory" in opts.sections:
+        memory_table(opts.memory_runs)
+    if "compile" in opts.sections:
+        with tempfile.TemporaryDirectory() as cache_dir:
+            cold, warm = first_call_s(cache_dir), first_call_s(cache_dir)
+        print(f"\nfirst INS call in a fresh process: {cold:.2f} s with an empty numba cache (compiling), {warm:.2f} s cached")
+    if "startup" in opts.sections:
+        for args in (["--help"], ["run", "--help"]):
+            wall, cpu = startup_s(args)
+            print(f"navtrade {' '.join(args):11s} start-up: median wall {wall:.3f} s, cpu {cpu:.3f} s (9 runs)")
+    if opts.before:
+        before_after(opts.before, opts.commands)
+
+
+def ins_table(runs):
     print("\nINS per run (paper flight, 10 000 IMU steps)")
     print(f"{'mechanization':14s} {'reference ms':>13s} {'compiled ms':>12s} {'ratio':>8s} {'max |dp| m':>11s}")
-    costs = ins_costs(opts.runs)
-    for name, (reference, compiled, worst) in costs.items():
+    for name, (reference, compiled, worst) in ins_costs(runs).items():
         print(f"{name:14s} {1e3 * reference:13.1f} {1e3 * compiled:12.3f} {reference / compiled:8.0f} {worst:11.2e}")
 
-    print(f"\nnavtrade run (montecarlo.simulate) per run, amortized over {opts.runs} runs, against the model "
+
+def run_table(runs):
+    print(f"\nnavtrade run (montecarlo.simulate) per run, amortized over {runs} runs, against the model "
           "run one step at a time (bench/reference.py; wgs84 against the local-level reference)")
     print(f"{'model':12s} {'mechanization':14s} {'reference ms':>13s} {'ms/run':>8s} {'ratio':>8s} {'max |dp| m':>11s}")
     for model in MODELS:
         references = {name: model_reference(model, name) for name in MECHANIZATIONS if name != "wgs84"}
         references["wgs84"] = (references["local-level"][0], float("nan"))
         for name in MECHANIZATIONS:
-            cost = simulate_cost(model, name, opts.runs)
+            cost = simulate_cost(model, name, runs)
             ref, worst = references[name]
             print(f"{model:12s} {name:14s} {1e3 * ref:13.1f} {1e3 * cost:8.2f} {ref / cost:8.0f} {worst:11.2e}")
 
+
+def memory_table(run_counts):
     print(f"\npeak memory of navtrade run (paper preset) in a fresh process, load average {os.getloadavg()[0]:.1f}")
     for model in ("mems+sm", "vn+mems+sm", "eskf"):
-        for runs in opts.memory_runs if model != "eskf" else opts.memory_runs[:1]:
+        for runs in run_counts:
             print(f"{model:12s} {runs:6d} runs  {peak_rss_mb(model, runs):8.0f} MB")
-
-    with tempfile.TemporaryDirectory() as cache_dir:
-        cold, warm = first_call_s(cache_dir), first_call_s(cache_dir)
-    print(f"\nfirst INS call in a fresh process: {cold:.2f} s with an empty numba cache (compiling), {warm:.2f} s cached")
-
-    for args in (["--help"], ["run", "--help"]):
-        wall, cpu = startup_s(args)
-        print(f"navtrade {' '.join(args):11s} start-up: median wall {wall:.3f} s, cpu {cpu:.3f} s (9 runs)")
-
-    if opts.before:
-        before_after(opts.before, opts.commands)
 
 
 if __name__ == "__main__":
