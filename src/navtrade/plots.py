@@ -159,7 +159,7 @@ def critical_time(results: list[dict], ax=None):
         lo = np.array([r["ci_low"] if r["ci_low"] is not None else np.nan for r in rows])
         hi = np.array([r["ci_high"] if r["ci_high"] is not None else np.nan for r in rows])
         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.12)
-    ax.set_xlabel(_label(x_key))
+    ax.set_xlabel(labels.axis_label(x_key))
     ax.set_ylabel("critical SM time [s]")
     ax.grid(alpha=0.3)
     _legend_or_none_found(ax)
@@ -218,9 +218,9 @@ def metric_lines(ds: xr.Dataset, x: str, line: str, model: str, metric: str = "m
     sel = ds[metric].sel(model=model)
     for value in ds[line].values:
         curve = sel.sel({line: value})
-        ax.plot(ds[x].values, curve.values, marker="o", ms=3, label=f"{_label(line)} = {value:g}")
-    ax.set_xlabel(_label(x))
-    ax.set_ylabel(f"{metric.replace('_m', '').replace('_', ' ')} [m]")
+        ax.plot(ds[x].values, curve.values, marker="o", ms=3, label=f"{labels.axis_label(line)} = {value:g}")
+    ax.set_xlabel(labels.axis_label(x))
+    ax.set_ylabel(labels.axis_label(metric))
     ax.set_title(style(model)["label"])
     if logy:
         ax.set_yscale("log")
@@ -254,18 +254,6 @@ def crossing(data, ax=None, std: bool = False):
     return fig
 
 
-_LABELS = {
-    "sm.interval_s": "SM time (interval) [s]",
-    "sm.accuracy_m": "SM accuracy [m]",
-    "imu.grade": "MEMS accuracy k (IMU grade)",
-    "vo.error_m": "VO error per period [m]",
-}
-
-
-def _label(key: str) -> str:
-    return _LABELS.get(key, key)
-
-
 def _axes(ax):
     if ax is None:
         fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
@@ -293,8 +281,8 @@ def metric_lines_models(ds: xr.Dataset, x: str, models, metric: str = "mean_erro
     fig, ax = _axes(ax)
     for model in models:
         ax.plot(ds[x].values, ds[metric].sel(model=model).values, marker="o", ms=3, **style(model))
-    ax.set_xlabel(_label(x))
-    ax.set_ylabel(f"{metric.replace('_m', '').replace('_', ' ')} [m]")
+    ax.set_xlabel(labels.axis_label(x))
+    ax.set_ylabel(labels.axis_label(metric))
     if logy:
         ax.set_yscale("log")
     if title:
