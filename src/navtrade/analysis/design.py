@@ -23,7 +23,8 @@ lincov screened); the Monte Carlo value and interval stand beside it.
 
 Work. Every evaluation is independent of the others (each run's numbers depend only
 on the seed, the noise source and the run index), so :func:`run_design` spreads them
-over worker processes (``workers``, by default the cores this process may use): the
+over worker processes (``workers``; by default the cores this process may use, for a
+design estimated above :data:`POOL_ABOVE_S` on one core): the
 combinations sharing an IMU go to one task (they share the truth, the free INS and
 the IMU draws), an ESKF task holds the combinations of one IMU and VO option (their
 covariance passes differ only in the SM settings), and each pair's longest-interval
@@ -412,8 +413,11 @@ def run_design(catalog: Catalog, folder: Path, target_m: float, metric: str = "m
     if workers == 1:
         return _run_design(combos, catalog, target_m, Evaluator(metric, progress))
     # spawned, not forked: a fork would copy numba's thread pool and this process's locks
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
         return _run_design(combos, catalog, target_m, Evaluator(metric, progress, pool))
+    finally:  # on an error or Ctrl-C the queued tasks are dropped, not run
+        pool.shutdown(cancel_futures=True)
 
 
 def _run_design(combos: list[Combination], catalog: Catalog, target_m: float, ev: Evaluator) -> dict:
