@@ -12,7 +12,16 @@ model alone was 3-37x too low; ``run`` and ``critical`` cases go from a few runs
 costs dominate) to many (per-run costs dominate). CPU time, not wall time: other
 processes share the cores.
 
-Usage: ``python bench/bench_estimate.py [CASE-SUBSTRING ...]``.
+Every estimate is a count of units of work priced by ``plan.UNIT_COST_S``. Calibration
+(after a change that makes any of them faster or slower), one step:
+``python bench/bench_estimate.py --calibrate [--repeat N]`` measures every case (each N
+times, default 3, keeping its least CPU time: other processes only ever add to it), fits
+one factor per unit (least squares on CPU/estimate - 1 over the cases, each factor pulled
+towards their common value, so a unit no case exercises moves with the others) and prints
+the new table, to paste into ``plan.py``, with the ratio each case would then have. Then run
+the benchmark again to confirm (a new table can move the chunk layout a little).
+
+Usage: ``python bench/bench_estimate.py [--repeat N] [--calibrate] [CASE-SUBSTRING ...]``.
 """
 
 import json
@@ -76,7 +85,7 @@ def _sweep(name: str):
     overrides = {"montecarlo.runs": runs} | ({"trajectory.phases": phases} if phases else {})
     grid = build_grid(navtrade.load_scenario(overrides=overrides), parse_vary(vary), models)
     chunks = plan.plan(grid)
-    return f"{len(grid.cells)} cells, {len(chunks)} chunks", plan.grid_estimate_s(grid, chunks), lambda: executors.run(grid)
+    return f"{len(grid.cells)} cells, {len(chunks)} chunks", plan.grid_work(grid, chunks), lambda: executors.run(grid)
 
 
 def _run(name: str):
@@ -88,7 +97,7 @@ def _run(name: str):
     overrides = {"montecarlo.runs": runs, "fusion.model": model} | ({"trajectory.phases": phases} if phases else {})
     sc = navtrade.load_scenario(overrides=overrides)
     # as `navtrade run` without --out (--out adds the 3-sigma bounds: a lincov pass the estimate leaves out)
-    return f"{runs} runs", plan.scenario_cost_s(sc), lambda: simulate(sc, keep_runs=1, bounds=False)
+    return f"{runs} runs", plan.scenario_work(sc), lambda: simulate(sc, keep_runs=1, bounds=False)
 
 
 def _critical(name: str):
@@ -106,49 +115,93 @@ def _critical(name: str):
     axes = parse_vary(vary)
     cases = [dict(zip(axes, combo)) for combo in __import__("itertools").product(*axes.values())]
     if command == "accuracy":
-        estimate = critical.accuracy_estimate_s([base.with_overrides(c) for c in cases], len(targets))
+        estimate = critical.accuracy_work([base.with_overrides(c) for c in cases], targets)
         work = lambda: critical.critical_accuracy(base, cases, targets, progress=count)  # noqa: E731
     elif command == "time":
-        estimate = critical.time_estimate_s(base, cases, grid)
+        estimate = critical.time_work(base, cases, grid)
         work = lambda: critical.critical_time(base, cases, grid, progress=count)  # noqa: E731
     else:
-        estimate = critical.inverse_estimate_s(base, cases, models, inverse.SWEPT[command][0], grid, len(targets))
+        estimate = critical.inverse_work(base, cases, models, inverse.SWEPT[command][0], grid, len(targets))
         work = lambda: inverse.critical_inverse(base, command, cases, models, targets, grid, progress=count)  # noqa: E731
     evals = "" if command == "time" else f", {{}} evals"  # critical time's progress counts runs, not evaluations
     return (lambda: f"{len(cases) or 1} cases, {runs} runs" + evals.format(done[0])), estimate, work
 
 
 def one(name: str) -> dict:
+    import navtrade
+
     _warm()
-    what, estimate, work = (_sweep if name in SWEEPS else _run if name in RUNS else _critical)(name)
+    what, work_units, work = (_sweep if name in SWEEPS else _run if name in RUNS else _critical)(name)
+    navtrade.clear_caches()  # as the command finds them (critical accuracy's pilot ran its first runs)
     cpu = time.process_time()
     work()
     cpu = time.process_time() - cpu
+    estimate = work_units.seconds
     return {"case": name, "work": what() if callable(what) else what, "estimate_s": round(estimate, 2), "cpu_s": round(cpu, 2),
-            "measured_over_estimate": round(cpu / estimate, 2)}
+            "measured_over_estimate": round(cpu / estimate, 2), "units": dict(work_units)}
 
 
-def main(selected: list[str]) -> None:
-    print(f"{os.cpu_count()} CPUs, load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
-    print(f"{'case':40} {'work':>30} {'est s':>7} {'cpu s':>7} {'cpu/est':>7}")
-    worst = []
-    for name in CASES:
-        if selected and not any(s in name for s in selected):
-            continue
+def measure(name: str, repeat: int) -> dict | None:
+    """The case in ``repeat`` fresh processes; the one with the least CPU time."""
+    best = None
+    for _ in range(repeat):
         out = subprocess.run([sys.executable, __file__, "--one", name], capture_output=True, text=True)
         if out.returncode != 0:
             print(f"{name:40} failed: {out.stderr.strip().splitlines()[-1:]}", flush=True)
-            continue
+            return None
         r = json.loads(out.stdout.strip().splitlines()[-1])
-        worst.append(r["measured_over_estimate"])
+        best = r if best is None or r["cpu_s"] < best["cpu_s"] else best
+    return best
+
+
+def calibrate(results: list[dict], pull: float = 0.1) -> dict[str, float]:
+    """New ``plan.UNIT_COST_S``: one factor per unit, least squares on CPU/estimate - 1 over
+    the cases, with ``pull`` (f_unit - f_common) rows that tie units few cases exercise to the rest."""
+    import numpy as np
+    from scipy.optimize import nnls
+
+    from navtrade.experiments.plan import UNIT_COST_S
+
+    units = list(UNIT_COST_S)
+    rows = [[UNIT_COST_S[u] * r["units"].get(u, 0.0) / max(r["cpu_s"], 1e-3) for u in units] + [0.0] for r in results]
+    rows += [[pull * (j == k) for j in range(len(units))] + [-pull] for k in range(len(units))]
+    target = [1.0] * len(results) + [0.0] * len(units)
+    factors, _ = nnls(np.array(rows), np.array(target))
+    return {u: float(f"{UNIT_COST_S[u] * f:.2g}") for u, f in zip(units, factors[:-1])}
+
+
+def main(selected: list[str], repeat: int = 1, fit: bool = False) -> None:
+    print(f"{os.cpu_count()} CPUs, load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    print(f"{'case':40} {'work':>30} {'est s':>7} {'cpu s':>7} {'cpu/est':>7}")
+    results = []
+    for name in CASES:
+        if selected and not any(s in name for s in selected):
+            continue
+        r = measure(name, repeat)
+        if r is None:
+            continue
+        results.append(r)
         print(f"{r['case']:40} {r['work']:>30} {r['estimate_s']:7.2f} {r['cpu_s']:7.2f} "
               f"{r['measured_over_estimate']:7.2f}", flush=True)
+    ratios = [r["measured_over_estimate"] for r in results]
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
-          f"cpu/est from {min(worst, default=float('nan')):.2f} to {max(worst, default=float('nan')):.2f} (promised: 0.5-2)")
+          f"cpu/est from {min(ratios, default=float('nan')):.2f} to {max(ratios, default=float('nan')):.2f} (promised: 0.5-2)")
+    if fit and results:
+        costs = calibrate(results)
+        print("UNIT_COST_S = {  # paste into src/navtrade/experiments/plan.py (keep the comments)")
+        for unit, cost in costs.items():
+            print(f"    {unit!r}: {cost:.2g},")
+        print("}")
+        for r in results:
+            refit = sum(costs[u] * n for u, n in r["units"].items())
+            print(f"{r['case']:40} cpu/est with it: {r['cpu_s'] / refit:.2f}")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "--one":
-        print(json.dumps(one(sys.argv[2])))
+    args = sys.argv[1:]
+    if len(args) == 2 and args[0] == "--one":
+        print(json.dumps(one(args[1])))
     else:
-        main(sys.argv[1:])
+        repeat = int(args[args.index("--repeat") + 1]) if "--repeat" in args else (3 if "--calibrate" in args else 1)
+        names = [a for i, a in enumerate(args) if a not in ("--calibrate", "--repeat") and (i == 0 or args[i - 1] != "--repeat")]
+        main(names, repeat, "--calibrate" in args)

@@ -726,7 +726,7 @@ def critical_accuracy_cmd(
         scenarios = [base.with_overrides(case) for case in cases]
         out_dir = check_output(out, "folder") if out is not None else None
         if engine != "lincov":
-            critical.cost_gate_accuracy(scenarios, len(targets), yes)
+            critical.cost_gate_accuracy(scenarios, targets, yes)
     with progress_bar("critical accuracy", 0, enabled=not json_) as advance:
         with user_errors():
             found = critical.critical_accuracy(base, cases, targets, progress=advance, engine=engine)

@@ -32,69 +32,123 @@ from navtrade.experiments.engines import ENGINES, metrics_of
 from navtrade.experiments.sweep import Cell, cell_stats
 
 Z95 = 1.959964
-# Monte Carlo evaluations per case and target of critical_accuracy: 7.5 measured on the
-# paper grid where the target is met inside the range (value and both interval ends,
-# Brent plus bracketing, memo shared), 1 where even a perfect fix misses it (4.3 on average
-# over the paper's cases and targets); 6 keeps both within 2x.
-EVALUATIONS_PER_TARGET = 6
+# Evaluations of critical_accuracy's search (:func:`_solve_accuracy`; one memo per case, so
+# the points the value and both interval ends share are evaluated once): the perfect fix
+# a = 0 (per case), the bracketing points 10, 20, 40, ... m up to the largest root (4-6 on
+# the paper's cases, roots 25-250 m; per case), then each solve whose curve meets the target
+# at a = 0 (value, mean + 1.96 se, mean - 1.96 se: up to 3 per target) takes Brent's method
+# 3-5 new points (its ends are memo hits). A solve whose curve misses at a = 0 costs nothing.
+BRACKET_EVALUATIONS = 5
+BRENT_EVALUATIONS = 4
 
 
-def evaluation_costs_s(scenario: Scenario, key: str, models: int = 1, ins_once: bool = False) -> tuple[float, float]:
-    """(once, each): estimated seconds a case pays once, and per Monte Carlo evaluation of
-    one model, as ``key`` takes new values.
+def evaluation_work(scenario: Scenario, key: str, models: int = 1, ins_once: bool = False) -> tuple[plan.Work, plan.Work]:
+    """(once, each): the work a case pays once, and per Monte Carlo evaluation of one
+    model, as ``key`` takes new values.
 
     A new SM or filter value needs its fusion and its own filter; the free INS is computed
     once when it fits the caches' shared budget (``_cache.TOTAL_MAX_BYTES``), else every
     time. A new IMU value (an ``imu.`` key) needs its INS, shared by the ``models``
     evaluated at that value, and the fusion; the filters are shared. The truth and the VO
-    filters are paid once (:func:`plan.fixed_cost_s`). ``ins_once``: the INS is computed
+    filters are paid once (:func:`plan.fixed_work`). ``ins_once``: the INS is computed
     once whatever the caches (critical time computes its grid as one sweep).
     """
-    ins_s, fusion_s = plan.run_cost_s(scenario)
+    ins, fusion = plan.run_work(scenario)
     runs = scenario.montecarlo.runs
-    ins_s = runs * ins_s + plan.ins_calls_s(scenario)
-    each = runs * fusion_s
+    calls = plan.calls_work(scenario)
+    # the calls (INS walks, or an ESKF's updates) go with the INS, or with the fusion for an ESKF
+    ins, each = (ins * runs + calls, fusion * runs) if ins else (ins, fusion * runs + calls)
     if key.startswith("imu."):
-        return plan.fixed_cost_s([scenario]), each + ins_s / models
+        return plan.fixed_work([scenario]), each + ins * (1 / models)
     samples = scenario.trajectory.duration_s / scenario.trajectory.step_s + 1
     # the INS errors (and a vn+mems+sm case's VO stage, as large) must fit the caches' shared budget
     kept = runs * samples * 3 * 8 * (2 if scenario.fusion.model == "vn+mems+sm" else 1)
     ins_cached = ins_once or kept <= min(mc.INS_CACHE_BYTES, TOTAL_MAX_BYTES)
-    once = plan.fixed_cost_s([scenario], filters=False) + (ins_s if ins_cached else 0.0)
-    return once, each + plan.filter_cost_s(scenario) + (0.0 if ins_cached else ins_s)
+    once = plan.fixed_work([scenario], filters=False) + (ins if ins_cached else plan.Work())
+    return once, each + plan.filter_work(scenario) + (plan.Work() if ins_cached else ins)
 
 
-def accuracy_estimate_s(scenarios: Sequence[Scenario], targets: int) -> float:
-    """Estimated single-core seconds of :func:`critical_accuracy` of these cases."""
-    total = 0.0
-    for sc in scenarios:
-        once, each = evaluation_costs_s(sc, "sm.accuracy_m")
-        total += once + EVALUATIONS_PER_TARGET * targets * each
-    return total
+def accuracy_evaluations(targets_m: Sequence[float], mean_m: float, std_m: float, runs: int) -> int:
+    """Monte Carlo evaluations :func:`critical_accuracy` makes for one case and ``targets_m``,
+    given the mean error (and its run-to-run standard deviation) of a perfect fix, m.
+
+    A target solve takes :data:`BRENT_EVALUATIONS` where its curve (mean, mean +- 1.96 se)
+    meets the target at a = 0; the case pays a = 0 and, if any solve runs, the bracketing.
+    """
+    half_m = Z95 * std_m / math.sqrt(runs)
+    solves = sum(mean_m + sign * half_m < target for target in targets_m for sign in (0.0, 1.0, -1.0))
+    return 1 + (BRACKET_EVALUATIONS if solves else 0) + BRENT_EVALUATIONS * solves
 
 
-def cost_gate_accuracy(scenarios: Sequence[Scenario], targets: int, yes: bool) -> None:
-    """The shared cost gate (``--yes``) for :func:`critical_accuracy` of these cases."""
-    plan.cost_gate(accuracy_estimate_s(scenarios, targets), f"critical accuracy: {len(scenarios)} cases x {targets} targets", yes)
+def perfect_fix_error_m(scenario: Scenario) -> tuple[float, float]:
+    """(mean, run-to-run standard deviation) of the mean error with a perfect fix
+    (``sm.accuracy_m = 0``), m, from the first chunk of runs (``montecarlo.chunk_size``):
+    the search's first chunk, whose INS (and the perfect fix's filter) it then finds cached."""
+    runs = min(scenario.montecarlo.runs, mc.chunk_size(scenario))
+    found = metrics_of(scenario.with_overrides({"sm.accuracy_m": 0.0, "montecarlo.runs": runs}))
+    return found["mean_error_m"], float(np.nan_to_num(found["se_mean_error_m"])) * math.sqrt(runs)
 
 
-def _curves_s(scenario: Scenario, key: str, grid: Sequence[float], models: Sequence[str], evaluations: float,
-              ins_once: bool = False) -> float:
-    """Seconds of ``evaluations`` evaluations per model of one case along ``key`` (the ends of
-    ``grid`` bound an evaluation's cost)."""
-    total = 0.0
+def accuracy_work(scenarios: Sequence[Scenario], targets_m: Sequence[float],
+                  perfect_fix_m: Sequence[tuple[float, float]] | None = None) -> plan.Work:
+    """The work of :func:`critical_accuracy` of these cases, given each case's
+    :func:`perfect_fix_error_m` (computed when None)."""
+    if perfect_fix_m is None:
+        perfect_fix_m = [perfect_fix_error_m(sc) for sc in scenarios]
+    work = plan.Work()
+    for sc, (mean_m, std_m) in zip(scenarios, perfect_fix_m):
+        once, each = evaluation_work(sc, "sm.accuracy_m")
+        work = work + once + each * accuracy_evaluations(targets_m, mean_m, std_m, sc.montecarlo.runs)
+    return work
+
+
+def accuracy_estimate_s(scenarios: Sequence[Scenario], targets_m: Sequence[float]) -> float:
+    """Estimated single-core seconds of :func:`critical_accuracy` of these cases (runs the
+    perfect-fix pilot, :func:`perfect_fix_error_m`)."""
+    return accuracy_work(scenarios, targets_m).seconds
+
+
+def cost_gate_accuracy(scenarios: Sequence[Scenario], targets_m: Sequence[float], yes: bool) -> None:
+    """The shared cost gate (``--yes``) for :func:`critical_accuracy` of these cases.
+
+    Every target missed even by a perfect fix (one evaluation per case) and every target met
+    bound the work: only between them does the gate run the pilot to count the solves.
+    """
+    if yes:
+        return
+    what = f"critical accuracy: {len(scenarios)} cases x {len(targets_m)} targets"
+    missed, met = (accuracy_work(scenarios, targets_m, [(e, 0.0)] * len(scenarios)).seconds for e in (math.inf, -math.inf))
+    if met <= plan.CONFIRM_ABOVE_S:
+        return
+    plan.cost_gate(missed if missed > plan.CONFIRM_ABOVE_S else accuracy_estimate_s(scenarios, targets_m), what, yes)
+
+
+def _curves_work(scenario: Scenario, key: str, grid: Sequence[float], models: Sequence[str], evaluations: float,
+                 ins_once: bool = False) -> plan.Work:
+    """The work of ``evaluations`` evaluations per model of one case along ``key`` (the ends
+    of ``grid`` bound an evaluation's cost)."""
+    work = plan.Work()
     for model in models:
-        ends = [evaluation_costs_s(scenario.with_overrides({key: float(x), "fusion.model": model}), key, len(models), ins_once)
+        ends = [evaluation_work(scenario.with_overrides({key: float(x), "fusion.model": model}), key, len(models), ins_once)
                 for x in (grid[0], grid[-1])]
-        total += max(once for once, _ in ends) / len(models) + evaluations * sum(each for _, each in ends) / 2
-    return total
+        once = max((once for once, _ in ends), key=lambda w: w.seconds)
+        work = work + once * (1 / len(models)) + (ends[0][1] + ends[1][1]) * (evaluations / 2)
+    return work
 
 
 def time_estimate_s(base: Scenario, cases: Sequence[dict], interval_s: Sequence[float]) -> float:
     """Estimated single-core seconds of :func:`critical_time`: both models on every interval."""
+    return time_work(base, cases, interval_s).seconds
+
+
+def time_work(base: Scenario, cases: Sequence[dict], interval_s: Sequence[float]) -> plan.Work:
+    """The work of :func:`critical_time`: both models on every interval of each case."""
     models = ("mems+sm", "vn+mems+sm")
-    return sum(_curves_s(base.with_overrides(case), "sm.interval_s", interval_s, models, len(interval_s), ins_once=True)
-               for case in cases)
+    work = plan.Work()
+    for case in cases:
+        work = work + _curves_work(base.with_overrides(case), "sm.interval_s", interval_s, models, len(interval_s),
+                                   ins_once=True)
+    return work
 
 
 def cost_gate_time(base: Scenario, cases: Sequence[dict], interval_s: Sequence[float], yes: bool) -> None:
@@ -103,12 +157,33 @@ def cost_gate_time(base: Scenario, cases: Sequence[dict], interval_s: Sequence[f
                    f"critical time: {len(cases)} cases x {len(interval_s)} intervals x 2 models", yes)
 
 
+def inverse_evaluations(base: Scenario, key: str, grid: Sequence[float], targets: int) -> int:
+    """Monte Carlo evaluations of ``critical interval``/``grade`` (:mod:`.inverse`) per case
+    and model: the grid, then per target three bisections (value, mean +- 1.96 se) of a grid
+    cell down to the resolution (the simulation step, or a 64th of the grid's spacing),
+    ``ceil(log2(cell / resolution))`` points each; those of one cell share points (one memo
+    per case and model): about a third on the benchmark's cases (9-13 points per target for
+    3 x 6), hence twice the points of one bisection."""
+    spacing = (max(grid) - min(grid)) / max(len(grid) - 1, 1)
+    resolution = base.trajectory.step_s if key == "sm.interval_s" else spacing / 64
+    steps = math.ceil(math.log2(max(round(spacing / resolution), 2)))
+    return len(grid) + targets * 2 * steps
+
+
+def inverse_work(base: Scenario, cases: Sequence[dict], models: Sequence[str], key: str,
+                 grid: Sequence[float], targets: int) -> plan.Work:
+    """The work of ``critical interval``/``grade`` (:mod:`.inverse`), per case and model."""
+    evaluations = inverse_evaluations(base, key, grid, targets)
+    work = plan.Work()
+    for case in cases or [{}]:
+        work = work + _curves_work(base.with_overrides(case), key, grid, models, evaluations)
+    return work
+
+
 def inverse_estimate_s(base: Scenario, cases: Sequence[dict], models: Sequence[str], key: str,
                        grid: Sequence[float], targets: int) -> float:
     """Estimated single-core seconds of ``critical interval``/``grade`` (:mod:`.inverse`)."""
-    # the grid plus a bisection per target, per case and model
-    evaluations = len(grid) + targets * math.ceil(math.log2(max(len(grid), 2)) + 8)
-    return sum(_curves_s(base.with_overrides(case), key, grid, models, evaluations) for case in cases or [{}])
+    return inverse_work(base, cases, models, key, grid, targets).seconds
 
 
 @dataclass
