@@ -3,9 +3,9 @@
 Each case runs in a fresh process (imports and caches warm on a tiny scenario first), so
 the caches start as they would for a command. Printed: the work (cells/chunks of a
 sweep, runs of a ``run``, cases of a ``critical`` command), the estimate the command's
-cost gate computes (``plan.grid_estimate_s``, ``plan.scenario_cost_s``,
-``critical.accuracy_estimate_s``, ``critical.time_estimate_s``,
-``critical.inverse_estimate_s``), the measured process CPU time of the same work and
+cost gate computes (the work ``plan.grid_work``, ``plan.scenario_work``,
+``critical.accuracy_work``, ``critical.time_work``, ``critical.inverse_work`` count, priced),
+the measured process CPU time of the same work and
 their ratio; the cost gate promises a ratio within [0.5, 2]. The sweep cases include
 one-cell chunks (one INS group per cell, one run each), the shape on which the per-run
 model alone was 3-37x too low; ``run`` and ``critical`` cases go from a few runs (fixed
@@ -21,7 +21,8 @@ towards their common value, so a unit no case exercises moves with the others) a
 the new table, to paste into ``plan.py``, with the ratio each case would then have. Then run
 the benchmark again to confirm (a new table can move the chunk layout a little).
 
-Usage: ``python bench/bench_estimate.py [--repeat N] [--calibrate] [CASE-SUBSTRING ...]``.
+Usage: ``python bench/bench_estimate.py [--repeat N] [--jobs N] [--calibrate] [CASE-SUBSTRING ...]``
+(``--jobs``: cases measured side by side, each still alone in its process).
 """
 
 import json
@@ -29,6 +30,7 @@ import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 SHORT = [{"duration_s": 20.0, "body_rate_dps": [0.0, 0.0, 1.0]}]
 SWEEPS = {  # name: (--vary, models, runs, phases (None: the paper flight))
@@ -170,19 +172,19 @@ def calibrate(results: list[dict], pull: float = 0.1) -> dict[str, float]:
     return {u: float(f"{UNIT_COST_S[u] * f:.2g}") for u, f in zip(units, factors[:-1])}
 
 
-def main(selected: list[str], repeat: int = 1, fit: bool = False) -> None:
+def main(selected: list[str], repeat: int = 1, fit: bool = False, jobs: int = 1) -> None:
     print(f"{os.cpu_count()} CPUs, load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(f"{'case':40} {'work':>30} {'est s':>7} {'cpu s':>7} {'cpu/est':>7}")
+    names = [name for name in CASES if not selected or any(s in name for s in selected)]
     results = []
-    for name in CASES:
-        if selected and not any(s in name for s in selected):
-            continue
-        r = measure(name, repeat)
-        if r is None:
-            continue
-        results.append(r)
-        print(f"{r['case']:40} {r['work']:>30} {r['estimate_s']:7.2f} {r['cpu_s']:7.2f} "
-              f"{r['measured_over_estimate']:7.2f}", flush=True)
+    # cases side by side (--jobs) share the cores: CPU time, not wall time, is what is compared
+    with ThreadPoolExecutor(jobs) as pool:
+        for r in pool.map(lambda name: measure(name, repeat), names):
+            if r is None:
+                continue
+            results.append(r)
+            print(f"{r['case']:40} {r['work']:>30} {r['estimate_s']:7.2f} {r['cpu_s']:7.2f} "
+                  f"{r['measured_over_estimate']:7.2f}", flush=True)
     ratios = [r["measured_over_estimate"] for r in results]
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
           f"cpu/est from {min(ratios, default=float('nan')):.2f} to {max(ratios, default=float('nan')):.2f} (promised: 0.5-2)")
@@ -202,6 +204,9 @@ if __name__ == "__main__":
     if len(args) == 2 and args[0] == "--one":
         print(json.dumps(one(args[1])))
     else:
-        repeat = int(args[args.index("--repeat") + 1]) if "--repeat" in args else (3 if "--calibrate" in args else 1)
-        names = [a for i, a in enumerate(args) if a not in ("--calibrate", "--repeat") and (i == 0 or args[i - 1] != "--repeat")]
-        main(names, repeat, "--calibrate" in args)
+        def option(flag: str, default: int) -> int:
+            return int(args[args.index(flag) + 1]) if flag in args else default
+
+        valued = ("--repeat", "--jobs")
+        names = [a for i, a in enumerate(args) if a not in valued + ("--calibrate",) and (i == 0 or args[i - 1] not in valued)]
+        main(names, option("--repeat", 3 if "--calibrate" in args else 1), "--calibrate" in args, option("--jobs", 1))
