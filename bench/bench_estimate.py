@@ -177,9 +177,12 @@ def main(selected: list[str], repeat: int = 1, fit: bool = False, jobs: int = 1)
     print(f"{'case':40} {'work':>30} {'est s':>7} {'cpu s':>7} {'cpu/est':>7}")
     names = [name for name in CASES if not selected or any(s in name for s in selected)]
     results = []
-    # cases side by side (--jobs) share the cores: CPU time, not wall time, is what is compared
+    # cases side by side (--jobs) share the cores: CPU time, not wall time, is what is compared;
+    # the long critical cases (most runs) start first
+    longest_first = sorted(names, key=lambda name: -CRITICALS[name][2] if name in CRITICALS else 0)
     with ThreadPoolExecutor(jobs) as pool:
-        for r in pool.map(lambda name: measure(name, repeat), names):
+        started = {name: pool.submit(measure, name, repeat) for name in longest_first}
+        for r in (started[name].result() for name in names):
             if r is None:
                 continue
             results.append(r)
