@@ -18,8 +18,9 @@ Every estimate is a count of units of work priced by ``plan.UNIT_COST_S``. Calib
 times, default 3, keeping its least CPU time: other processes only ever add to it), fits
 one factor per unit (least squares on CPU/estimate - 1 over the cases, each factor pulled
 towards their common value, so a unit no case exercises moves with the others) and prints
-the new table, to paste into ``plan.py``, with the ratio each case would then have. Then run
-the benchmark again to confirm (a new table can move the chunk layout a little).
+the new table, to paste into ``plan.py``, with the ratio each case would then have: exact
+for ``run`` and ``critical`` (their work does not depend on the table); the table can move a
+sweep's chunk layout, so rerun the sweeps to confirm (``bench_estimate.py sweep``).
 
 Usage: ``python bench/bench_estimate.py [--repeat N] [--jobs N] [--calibrate] [CASE-SUBSTRING ...]``
 (``--jobs``: cases measured side by side, each still alone in its process).
@@ -193,9 +194,10 @@ def main(selected: list[str], repeat: int = 1, fit: bool = False, jobs: int = 1)
           f"cpu/est from {min(ratios, default=float('nan')):.2f} to {max(ratios, default=float('nan')):.2f} (promised: 0.5-2)")
     if fit and results:
         costs = calibrate(results)
-        print("UNIT_COST_S = {  # paste into src/navtrade/experiments/plan.py (keep the comments)")
+        print("UNIT_COST_S = {  # the values to paste into src/navtrade/experiments/plan.py")
         for unit, cost in costs.items():
-            print(f"    {unit!r}: {cost:.2g},")
+            mantissa, exponent = f"{cost:.1e}".split("e")
+            print(f"    {unit!r}: {mantissa.removesuffix('.0')}e{int(exponent)},")
         print("}")
         for r in results:
             refit = sum(costs[u] * n for u, n in r["units"].items())
