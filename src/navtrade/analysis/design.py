@@ -392,8 +392,11 @@ default (each one's start, its imports and its own caches, costs a few seconds).
 def estimate_s(combos: Sequence[Combination]) -> float:
     """Estimated single-core seconds of screening the combinations (the cost model of
     :mod:`navtrade.experiments.plan`; confirmation and bisection come on top)."""
-    return plan.fixed_cost_s(c.scenario for c in combos) + sum(
-        plan.scenario_cost_s(c.scenario) - plan.fixed_cost_s([c.scenario]) for c in combos)
+    work = plan.fixed_work(c.scenario for c in combos)  # filters and truths shared by combinations once
+    for c in combos:
+        ins, fusion = plan.run_work(c.scenario)
+        work = work + (ins + fusion) * c.scenario.montecarlo.runs + plan.calls_work(c.scenario)
+    return work.seconds
 
 
 def run_design(catalog: Catalog, folder: Path, target_m: float, metric: str = "mean",
