@@ -164,37 +164,11 @@ def test_the_front_figure_skips_a_monte_carlo_interval_with_an_open_end():
     assert fig.axes[0].get_ylabel().endswith("[m]")  # drawn, no TypeError on the open end
 
 
-ESKF_CATALOG = """
-[design]
-runs = 4
-sm_interval_s = [20, 60]
-
-[[imu]]
-name = "paper k=150"
-cost = 100
-grade = 150.0
-
-[[matcher]]
-name = "m20"
-cost = 0
-accuracy_m = 20.0
-
-[[vo]]
-name = "off"
-cost = 0
-enabled = false
-
-[[vo]]
-name = "on"
-cost = 150
-enabled = true
-
-[[fusion]]
-model = "mems+sm"
-
-[[fusion]]
-model = "eskf"
-"""
+# one IMU, one matcher, VO off and on, mems+sm and the ESKF (4 runs: the ESKF's passes dominate)
+ESKF_CATALOG = (CATALOG.replace(f"runs = {RUNS}", "runs = 4")
+                .replace('[[imu]]\nname = "BMI088"\ncost = 15\npreset = "consumer-mems"\n\n', "")
+                .replace('[[matcher]]\nname = "m5"\ncost = 50\ncost_per_fix_hz = 600\naccuracy_m = 5.0\n\n', "")
+                .replace('model = "vn+mems+sm"', 'model = "eskf"'))
 
 
 def test_worker_processes_give_the_same_answer_to_the_bit(tmp_path):
