@@ -110,6 +110,15 @@ class _Cache:
             _evict_total()
         return value
 
+    def __contains__(self, key: Hashable) -> bool:
+        with _LOCK:
+            return key in self._items
+
+    def put(self, key: Hashable, value: Any) -> Any:
+        """Store a result computed elsewhere (several at once, e.g. :func:`navtrade.fusion.eskf.schedules`):
+        what :meth:`get` returns for ``key`` from now on (an entry already there is kept)."""
+        return self.get(key, lambda: value)
+
     def _drop_oldest(self) -> None:
         _, (_, dropped, _) = self._items.popitem(last=False)
         self._bytes -= dropped
@@ -140,7 +149,7 @@ def cached(max_bytes: int = DEFAULT_MAX_BYTES, per_run: bool = False) -> Callabl
     (``per_run``: its results are arrays of a chunk of runs, which also share :data:`TOTAL_MAX_BYTES`).
 
     The wrapped function gains ``cache`` (its :class:`_Cache`: ``hits``, ``misses``,
-    ``clear()``); :func:`clear_caches` empties every cache at once.
+    ``clear()``, ``key in cache``, ``put(key, value)``) and ``key(*args, **kwargs)`` (the key of a call); :func:`clear_caches` empties every cache at once.
     """
 
     def decorate(function: F) -> F:
@@ -148,14 +157,17 @@ def cached(max_bytes: int = DEFAULT_MAX_BYTES, per_run: bool = False) -> Callabl
         cache = _Cache(f"{function.__module__}.{function.__qualname__}", max_bytes, per_run)
         _CACHES.append(cache)
 
-        @functools.wraps(function)
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
+        def key(*args: Any, **kwargs: Any) -> Hashable:
             bound = signature.bind(*args, **kwargs)
             bound.apply_defaults()
-            key = tuple(_key_part(v) for v in bound.arguments.values())
-            return cache.get(key, lambda: function(*args, **kwargs))
+            return tuple(_key_part(v) for v in bound.arguments.values())
+
+        @functools.wraps(function)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            return cache.get(key(*args, **kwargs), lambda: function(*args, **kwargs))
 
         wrapper.cache = cache  # type: ignore[attr-defined]
+        wrapper.key = key  # type: ignore[attr-defined]
         return wrapper  # type: ignore[return-value]
 
     return decorate

@@ -92,6 +92,24 @@ def test_discretize_with_gauss_markov_bias_matches_van_loan():
         np.testing.assert_allclose(Qd[k], Qd_ref, rtol=0, atol=1e-12 * np.abs(Qd_ref).max())
 
 
+def test_schedules_of_many_scenarios_equal_their_single_passes():
+    # scenarios differing in SM interval and accuracy share Phi and Qd; the Gauss-Markov IMU
+    # and the VO noise change Qc (other groups); one scenario twice, once under another name
+    base = short_flight(preset="physical", duration_3_s=60.0, **GAUSS_MARKOV)
+    variants = [{"sm.interval_s": 50.0}, {"sm.interval_s": 20.0}, {"sm.interval_s": 20.0, "sm.accuracy_m": 5.0},
+                {"sm.interval_s": 35.0, "sm.accuracy_m": 30.0}, {"imu.gyro_bias_instability_dph": 5.0},
+                {"vo.error_m": 2.0}, {"sm.interval_s": 50.0, "name": "again"}]
+    scenarios = [base.with_overrides(v) for v in variants]
+    navtrade.clear_caches()
+    together = eskf.schedules(scenarios)
+    for scenario, sched in zip(scenarios, together):
+        alone = eskf.covariance_pass(scenario, mc.truth_of(scenario))
+        for name in ("events", "vo_epoch", "sm_fix", "K_vo", "K_sm", "S_sm", "sigma", "P_position"):
+            np.testing.assert_array_equal(getattr(sched, name), getattr(alone, name), err_msg=name)  # bit for bit
+        assert eskf.schedule(scenario) is sched  # the cache that the runs read is filled
+    assert eskf._schedule.cache.misses == len(scenarios) - 1
+
+
 @pytest.mark.parametrize("mechanization, imu", [("local-level", {}), ("wgs84", {}), ("wgs84", GAUSS_MARKOV)],
                          ids=["local-level", "wgs84", "wgs84-gauss-markov"])
 def test_position_nees_is_consistent(mechanization, imu):

@@ -62,6 +62,7 @@ from navtrade.config import FUSION_MODELS, Scenario, ScenarioError, load_scenari
 from navtrade.experiments import plan
 from navtrade.experiments.engines import metrics_of
 from navtrade.experiments.sweep import Cell, cell_stats, parse_spec
+from navtrade.fusion import eskf
 
 METRICS = {"mean": "mean_error_m", "p95": "p95_error_m", "final": "final_error_m", "max": "max_error_m"}
 """Design metric -> result key. ``p95``: the 95th percentile over runs of each run's
@@ -297,8 +298,10 @@ def _lincov_task(scenarios_json: Sequence[str], metric: str) -> list[Value | str
 
 
 def _mc_task(scenarios_json: Sequence[str]) -> list[RunStats]:
-    """Per-run statistics of a batch of cells (cells sharing the free INS share it)."""
+    """Per-run statistics of a batch of cells (cells sharing the free INS share it; ESKF cells
+    sharing the system and noise matrices share their discretization, :func:`eskf.schedules`)."""
     scenarios = [Scenario.model_validate_json(s) for s in scenarios_json]
+    eskf.schedules([s for s in scenarios if s.fusion.model == "eskf"])  # cached for the runs below
     return cell_stats([Cell((i,), s.fusion.model, s) for i, s in enumerate(scenarios)])
 
 

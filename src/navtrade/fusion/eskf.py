@@ -44,7 +44,7 @@ by ``error_m/2`` per period on average (the drift estimate starts at
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -327,74 +327,108 @@ def _vo_displacements(scenario: Scenario, truth: Truth) -> np.ndarray:
     return visual_odometry.displacements_n(truth.position_n[np.concatenate([[0], vo_at])])
 
 
+class _Pass:
+    """One scenario's covariance recursion: its update grid, its P and its outputs,
+    advanced over the flight a chunk of shared Phi and Qd at a time."""
+
+    def __init__(self, scenario: Scenario, truth: Truth, model: NoiseModel, diagnostics: bool):
+        steps = len(truth.delta_theta_b)
+        self.ratio = truth.step_ratio
+        self.model = model
+        self.diagnostics = diagnostics
+        n = model.n_states
+        self.H_vo, self.H_sm = observation_matrices(n)
+        self.R_vo = np.diag([model.r_vo_m2, model.r_vo_m2, model.r_baro_m2])
+        self.R_sm = model.r_sm_m2 * np.eye(2)
+        vo_at, sm_at = _epochs(scenario, truth)
+        self.events = np.union1d(vo_at, sm_at).astype(int)
+        vo_epoch = np.searchsorted(vo_at, self.events)
+        self.vo_epoch = np.where(np.isin(self.events, vo_at), vo_epoch, -1)
+        sm_fix = np.searchsorted(sm_at, self.events)
+        self.sm_fix = np.where(np.isin(self.events, sm_at), sm_fix, -1)
+        self.is_vo = np.full(steps + 1, -1)
+        self.is_vo[vo_at] = np.arange(len(vo_at))
+        self.is_sm = np.full(steps + 1, -1)
+        self.is_sm[sm_at] = np.arange(len(sm_at))
+
+        samples = steps // self.ratio + 1
+        self.K_vo = np.empty((len(vo_at), n, 3))
+        self.K_sm = np.empty((len(sm_at), n, 2))
+        self.S_sm = np.empty((len(sm_at), 2, 2))
+        self.sigma = np.empty((samples, n))
+        self.P_position = np.empty((samples, 3, 3))
+        self.P_all = np.empty((samples, n, n)) if diagnostics else None
+        self.min_eig = np.empty(steps + 1) if diagnostics else None
+        self.min_corr = np.empty(steps + 1) if diagnostics else None
+        self.P = np.diag(model.p0)
+        self._record(0)
+
+    def _record(self, i: int) -> None:
+        P = self.P
+        if self.diagnostics:
+            eig = np.linalg.eigvalsh(P)
+            d = 1.0 / np.sqrt(np.diag(P))
+            self.min_eig[i] = eig[0]
+            self.min_corr[i] = np.linalg.eigvalsh(P * d[:, None] * d[None, :])[0]
+        if i % self.ratio == 0:
+            j = i // self.ratio
+            np.sqrt(P.diagonal(), out=self.sigma[j])  # a view: np.diag's copy and checks were a tenth of the pass
+            self.P_position[j] = P[POS, POS]
+            if self.diagnostics:
+                self.P_all[j] = P
+
+    def advance(self, Phi: np.ndarray, Qd: np.ndarray, start: int) -> None:
+        """Predict through IMU steps ``start..start + len(Phi) - 1``, updating at their epochs."""
+        P = self.P
+        for k in range(start, start + len(Phi)):
+            P = kalman.predict(P, Phi[k - start], Qd[k - start])
+            i = k + 1
+            if self.is_vo[i] >= 0:
+                self.K_vo[self.is_vo[i]], P, _ = kalman.correct(P, self.H_vo, self.R_vo)
+            if self.is_sm[i] >= 0:
+                self.K_sm[self.is_sm[i]], P, self.S_sm[self.is_sm[i]] = kalman.correct(P, self.H_sm, self.R_sm)
+            self.P = P
+            self._record(i)
+
+    def result(self) -> Schedule:
+        return Schedule(
+            events=self.events, vo_epoch=self.vo_epoch, sm_fix=self.sm_fix, K_vo=self.K_vo, K_sm=self.K_sm,
+            S_sm=self.S_sm, sigma=self.sigma, P_position=self.P_position, noise=self.model,
+            P=self.P_all, min_eigenvalue=self.min_eig, min_correlation_eigenvalue=self.min_corr,
+        )
+
+
+def _passes(scenarios: Sequence[Scenario], models: Sequence[NoiseModel], truth: Truth,
+            diagnostics: bool = False) -> list[Schedule]:
+    """The covariance passes of scenarios that share the truth, the Gauss-Markov terms and
+    Qc (so Phi and Qd): each chunk's Phi and Qd are computed once and advance every P."""
+    h = truth.imu_step_s
+    steps = len(truth.delta_theta_b)
+    gauss_markov = models[0].gauss_markov
+    Qc = continuous_noise(models[0])
+    passes = [_Pass(s, truth, m, diagnostics) for s, m in zip(scenarios, models)]
+    for start in range(0, steps, _CHUNK_STEPS):
+        stop = min(start + _CHUNK_STEPS, steps)
+        Phi, Qd = discretize(system_matrices(truth, start, stop, gauss_markov), Qc, h)
+        for one in passes:
+            one.advance(Phi, Qd, start)
+    return [one.result() for one in passes]
+
+
 def covariance_pass(scenario: Scenario, truth: Truth, diagnostics: bool = False) -> Schedule:
     """Run the covariance recursion once over the flight (uncached; see :func:`schedule`).
 
     Per IMU step ``P = Phi P Phi' + Qd``; at a VO epoch the VO + baro update, at
     an SM epoch then the SM update, each ``kalman.correct`` (Joseph form).
     """
-    h = truth.imu_step_s
-    steps = len(truth.delta_theta_b)
-    ratio = truth.step_ratio
-    model = noise_model(scenario, h, _vo_displacements(scenario, truth))
-    Qc = continuous_noise(model)
-    n = model.n_states
-    H_vo, H_sm = observation_matrices(n)
-    R_vo = np.diag([model.r_vo_m2, model.r_vo_m2, model.r_baro_m2])
-    R_sm = model.r_sm_m2 * np.eye(2)
-    vo_at, sm_at = _epochs(scenario, truth)
-    events = np.union1d(vo_at, sm_at).astype(int)
-    vo_epoch = np.searchsorted(vo_at, events)
-    vo_epoch = np.where(np.isin(events, vo_at), vo_epoch, -1)
-    sm_fix = np.searchsorted(sm_at, events)
-    sm_fix = np.where(np.isin(events, sm_at), sm_fix, -1)
-    is_vo = np.full(steps + 1, -1)
-    is_vo[vo_at] = np.arange(len(vo_at))
-    is_sm = np.full(steps + 1, -1)
-    is_sm[sm_at] = np.arange(len(sm_at))
+    model = noise_model(scenario, truth.imu_step_s, _vo_displacements(scenario, truth))
+    return _passes([scenario], [model], truth, diagnostics)[0]
 
-    samples = steps // ratio + 1
-    K_vo = np.empty((len(vo_at), n, 3))
-    K_sm = np.empty((len(sm_at), n, 2))
-    S_sm = np.empty((len(sm_at), 2, 2))
-    sigma = np.empty((samples, n))
-    P_position = np.empty((samples, 3, 3))
-    P_all = np.empty((samples, n, n)) if diagnostics else None
-    min_eig = np.empty(steps + 1) if diagnostics else None
-    min_corr = np.empty(steps + 1) if diagnostics else None
 
-    P = np.diag(model.p0)
-
-    def record(i: int) -> None:
-        if diagnostics:
-            eig = np.linalg.eigvalsh(P)
-            d = 1.0 / np.sqrt(np.diag(P))
-            min_eig[i] = eig[0]
-            min_corr[i] = np.linalg.eigvalsh(P * d[:, None] * d[None, :])[0]
-        if i % ratio == 0:
-            j = i // ratio
-            np.sqrt(P.diagonal(), out=sigma[j])  # a view: np.diag's copy and checks were a tenth of the pass
-            P_position[j] = P[POS, POS]
-            if diagnostics:
-                P_all[j] = P
-
-    record(0)
-    for start in range(0, steps, _CHUNK_STEPS):
-        stop = min(start + _CHUNK_STEPS, steps)
-        Phi, Qd = discretize(system_matrices(truth, start, stop, model.gauss_markov), Qc, h)
-        for k in range(start, stop):
-            P = kalman.predict(P, Phi[k - start], Qd[k - start])
-            i = k + 1
-            if is_vo[i] >= 0:
-                K_vo[is_vo[i]], P, _ = kalman.correct(P, H_vo, R_vo)
-            if is_sm[i] >= 0:
-                K_sm[is_sm[i]], P, S_sm[is_sm[i]] = kalman.correct(P, H_sm, R_sm)
-            record(i)
-    return Schedule(
-        events=events, vo_epoch=vo_epoch, sm_fix=sm_fix, K_vo=K_vo, K_sm=K_sm, S_sm=S_sm,
-        sigma=sigma, P_position=P_position, noise=model,
-        P=P_all, min_eigenvalue=min_eig, min_correlation_eigenvalue=min_corr,
-    )
+def _cache_key(scenario: Scenario) -> Scenario:
+    """The scenario :func:`schedule` caches under: its ``montecarlo`` table and name at their defaults."""
+    default_name = Scenario.model_fields["name"].default
+    return scenario.model_copy(update={"montecarlo": MonteCarlo(), "name": default_name})
 
 
 def schedule(scenario: Scenario) -> Schedule:
@@ -404,8 +438,34 @@ def schedule(scenario: Scenario) -> Schedule:
     every other key, present or added later, keys it (``tests/unit/test_cache.py`` checks
     both that and that the pass reads no ``montecarlo`` key).
     """
-    default_name = Scenario.model_fields["name"].default
-    return _schedule(scenario.model_copy(update={"montecarlo": MonteCarlo(), "name": default_name}))
+    return _schedule(_cache_key(scenario))
+
+
+def schedules(scenarios: Sequence[Scenario]) -> list[Schedule]:
+    """:func:`schedule` of many scenarios, those not cached yet computed together: scenarios
+    with the same truth, Gauss-Markov terms and Qc (e.g. differing only in their SM or VO
+    update settings) share each chunk's Phi and Qd, the pass's dearest part. Fills the
+    cache that :func:`schedule` reads; each Schedule equals the single pass's bit for bit."""
+    keys = [_cache_key(s) for s in scenarios]
+    found: dict[Scenario, Schedule] = {}
+    groups: dict[tuple, tuple[Truth, list[Scenario], list[NoiseModel]]] = {}
+    for key in dict.fromkeys(keys):
+        if _schedule.key(key) in _schedule.cache:
+            found[key] = _schedule(key)
+            continue
+        # the inputs covariance_pass's Phi and Qd read: the truth (and its IMU step), the
+        # Gauss-Markov terms and Qc
+        truth = truth_at(key.trajectory, key.imu.rate_hz, key.ins.mechanization)
+        model = noise_model(key, truth.imu_step_s, _vo_displacements(key, truth))
+        group = (key.trajectory, key.imu.rate_hz, key.ins.mechanization, model.gauss_markov,
+                 continuous_noise(model).tobytes())
+        _, members, models = groups.setdefault(group, (truth, [], []))
+        members.append(key)
+        models.append(model)
+    for truth, members, models in groups.values():
+        for key, sched in zip(members, _passes(members, models, truth)):
+            found[key] = _schedule.cache.put(_schedule.key(key), sched)
+    return [found[key] for key in keys]
 
 
 @cached(max_bytes=256 * 2**20)
