@@ -33,7 +33,7 @@ def nees(scenario) -> float:
     truth = mc.truth_of(scenario)
     runs = np.arange(RUNS)
     errors = np.concatenate([
-        eskf.position_errors(scenario, truth, *mc.imu_errors(scenario, chunk), chunk)
+        eskf.position_errors(scenario, truth, chunk)
         for chunk in mc.run_chunks(RUNS, mc.chunk_size(scenario))
     ])
     late = truth.output_time_s >= 100.0

@@ -306,7 +306,8 @@ def run_filter(truth, delta_theta_b: np.ndarray, delta_v_b: np.ndarray, model, f
     The nominal state is propagated on the increments; the covariance ``P = Phi P Phi' + Qd``
     over blocks of at most :data:`COVARIANCE_STEP_S` (ending at every fix and output sample;
     ``extra_noise`` added at bridged gaps); at each fix the Joseph-form update and
-    ``dx = K (predicted - fix)`` injected (:meth:`navtrade.fusion.eskf.NominalState.inject`).
+    ``dx = K (predicted - fix)`` injected (:meth:`navtrade.fusion.eskf.NominalState.inject`);
+    the nominal state runs in the ESKF's compiled loop, stopping at every fix.
 
     Returns
     -------
@@ -315,21 +316,22 @@ def run_filter(truth, delta_theta_b: np.ndarray, delta_v_b: np.ndarray, model, f
         (posterior where a fix was applied).
     """
     from navtrade.fusion import eskf, kalman
+    from navtrade.sensors._imu_kernel import no_errors
 
     h, ratio, steps = truth.imu_step_s, truth.step_ratio, len(delta_theta_b)
-    theta, dv = truth.mechanization.corrected_increments(delta_theta_b[None], delta_v_b[None])
     Qc = eskf.continuous_noise(model)
     P = np.diag(model.p0)
     n = len(model.p0)
-    state = eskf.NominalState.at_truth(truth, model, 1)
-    record = eskf._Record(truth, state, biases=False)
+    state = eskf.NominalState(truth, model, 1, delta_theta_b, delta_v_b, no_errors(1))  # measured increments
     sigma = np.empty((steps // ratio + 1, 3))
     sigma[0] = np.sqrt(np.diag(P)[:3])
     every = max(1, round(COVARIANCE_STEP_S / h))
     edges = np.unique(np.concatenate([np.arange(0, steps, every), np.arange(0, steps, ratio), np.arange(0, steps, _CHUNK_STEPS),
                                       fixes.sample, [steps]]).astype(int))
     fix_at = {int(sample): i for i, sample in enumerate(fixes.sample)}
-    start = 0  # of the nominal state's segment: from the last fix
+    stops = sorted(s for s in fix_at if 0 < s <= steps)  # where the nominal state stops (the loop never stops at 0)
+    updates = eskf.Updates.none(stops + ([] if stops and stops[-1] == steps else [steps]), n, 1)
+    event = 0
     for first in range(0, steps, _CHUNK_STEPS):
         chunk = edges[(edges >= first) & (edges <= min(first + _CHUNK_STEPS, steps))]
         Phi, Qd = _block_matrices(truth, model, Qc, chunk, extra_noise)
@@ -339,23 +341,19 @@ def run_filter(truth, delta_theta_b: np.ndarray, delta_v_b: np.ndarray, model, f
                 sigma[stop // ratio] = np.sqrt(np.diag(P)[:3])
             if stop not in fix_at:
                 continue
-            state, segment = state.propagate(theta[:, start:stop], dv[:, start:stop], h)
-            record.inside(state, segment, start, stop)
+            state.advance(updates, event, event + 1, pause=True)
             fix, variance = fixes.position_n[fix_at[stop]], fixes.variance_m2[fix_at[stop]]
             H = np.zeros((len(fix), n))
             H[:, : len(fix)] = np.eye(len(fix))
             K, P, _ = kalman.correct(P, H, np.diag(variance))
-            y = state.position_n(truth, stop)[:, : len(fix)] - fix
-            state = state.inject(y @ K.T)
+            y = state.predicted_n[:, : len(fix)] - fix
+            state.inject(y @ K.T)
             if stop % ratio == 0:
                 sigma[stop // ratio] = np.sqrt(np.diag(P)[:3])
-            record.at(state, stop)
-            start = stop
-    if start < steps:
-        state, segment = state.propagate(theta[:, start:], dv[:, start:], h)
-        record.inside(state, segment, start, steps)
-        record.at(state, steps)
-    return record.error_n[0], sigma
+            state.advance(updates, event, event + 1, resume=True)
+            event += 1
+    state.advance(updates, event, len(updates.ends))  # after the last fix
+    return state.error_n[0], sigma
 
 
 # ---------------------------------------------------------------------------------- the result

@@ -27,8 +27,7 @@ def short_flight(preset: str = "paper", duration_3_s: float = 60.0, **overrides)
 
 def run_eskf(scenario, runs, record_biases=False):
     runs = np.asarray(runs)
-    gyro, accel = mc.imu_errors(scenario, runs)
-    return eskf.run(scenario, mc.truth_of(scenario), gyro, accel, runs, record_biases=record_biases)
+    return eskf.run(scenario, mc.truth_of(scenario), runs, record_biases=record_biases)
 
 
 @pytest.mark.parametrize("mechanization", MECHANIZATIONS)

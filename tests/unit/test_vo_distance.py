@@ -135,8 +135,7 @@ def test_eskf_stays_consistent_with_distance_vo():
         "vo.heading_drift_deg_per_sqrt_km": 0.5, "sm.interval_s": 1000.0, "imu.grade": 15.0,
     })
     truth = montecarlo.truth_of(scenario)
-    gyro, accel = montecarlo.imu_errors(scenario, runs)
-    error = eskf.run(scenario, truth, gyro, accel, runs).position_error_n[..., :2]
+    error = eskf.run(scenario, truth, runs).position_error_n[..., :2]
     sd = np.sqrt(np.diagonal(eskf.schedule(scenario).P_position, axis1=1, axis2=2))[:, :2]
     normalized_rms = np.sqrt(((error / sd) ** 2).mean(axis=(0, 2)))
     # pyins' consistency bound rms(error / sd) < 1.5; 80 normalized errors per sample give the

@@ -126,8 +126,7 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
     if scenario.fusion.model == "eskf":
         from navtrade.fusion import eskf
 
-        gyro, accel = imu_errors(scenario, runs)
-        return eskf.position_errors(scenario, truth_of(scenario), gyro, accel, runs)
+        return eskf.position_errors(scenario, truth_of(scenario), runs)
     if ins_errors_n is None:
         ins_errors_n = ins_position_errors(scenario, runs) if cached else free_ins_errors.__wrapped__(
             scenario.trajectory, scenario.imu, scenario.ins.mechanization, scenario.montecarlo.seed, runs)

@@ -30,11 +30,13 @@ Design (see the docs for the assumptions):
   estimated errors are removed from them and the error state is reset to zero,
   so the prior error-state mean is always zero and an update is ``dx = K y``
   with ``y`` the predicted minus the measured observation.
-* **Batching.** Runs are vectorized; time is a Python loop over the segments
-  between updates (the INS inside a segment is the truth's mechanization,
-  :mod:`navtrade.mechanization`, exactly like the free INS, so an ideal IMU
-  reproduces the truth). The per-run state is a :class:`NominalState`; a run is
-  "propagate, update, inject" (:func:`run`).
+* **Compiled run loop.** A run is "propagate, update, inject" (:func:`run`) in one
+  compiled loop over time, parallel over runs (:mod:`navtrade.fusion._eskf_kernel`):
+  the strapdown of the truth's mechanization (:mod:`navtrade.mechanization`, the free
+  INS's recursion, so an ideal IMU reproduces the truth) on increments whose IMU errors
+  are generated in the loop, the precomputed gains at every event. The per-run state is
+  a :class:`NominalState`; memory is O(runs x output samples). With SM in the loop
+  (``sm_fixes``) the loop stops before each fix, which Python computes.
 
 Known means of the paper's ``rand`` terms are compensated: the IMU uniform term
 ``w U`` has mean ``w/2`` (the bias estimates start there) and the VO error grows
@@ -45,15 +47,14 @@ by ``error_m/2`` per period on average (the drift estimate starts at
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from navtrade import kinematics
 from navtrade._cache import cached
 from navtrade.config import MonteCarlo, Scenario
 from navtrade.fusion import kalman, models
-from navtrade.mechanization import INS_STATES, Mechanization
+from navtrade.mechanization import INS_STATES
 from navtrade.sensors import imu as imu_model
 from navtrade.sensors import scene_matching, visual_odometry
 from navtrade.trajectory import Truth, truth_at
@@ -438,108 +439,147 @@ class EskfResult:
     sm_accepted: np.ndarray
 
 
-def _dot_rows(y: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``K @ y[r]`` for every run r, (runs, n); row-wise, so batch-size independent."""
-    return (y[:, None, :] * K[None, :, :]).sum(axis=-1)
+def _per_run(x: np.ndarray, n_runs: int) -> np.ndarray:
+    return np.array(np.broadcast_to(x, (n_runs,) + np.shape(x)), dtype=float)  # a C-contiguous copy
 
 
-@dataclass(frozen=True)
 class NominalState:
-    """The ESKF's nominal state of every run (leading axis: runs).
+    """The ESKF's nominal state of a batch of runs and their records at the output samples,
+    advanced by the compiled loop (:func:`navtrade.fusion._eskf_kernel.advance`, whose
+    docstring lists the arrays).
 
-    Attributes
+    It starts at the true navigation state (:meth:`navtrade.mechanization.Mechanization.initial_state`), the biases
+    and the VO drift at their known means. :meth:`advance` flies the runs over update events
+    (:class:`Updates`); :meth:`inject` applies an update computed outside (a replayed fix).
+
+    Parameters
     ----------
-    mechanization : the strapdown mechanization it navigates with.
-    C_nb : (runs, 3, 3), body-to-NED.
-    velocity : (runs, 3), m/s, in the mechanization's velocity frame.
-    position : (runs, 3), the mechanization's position coordinates.
-    gyro_bias_rps, accel_bias_mps2 : (runs, 3), body, the bias compensation.
-    vo_error_m : (runs, 2), m, NED x/y, VO error estimate.
-    vo_drift_mps : (runs, 2), m/s, NED x/y, VO drift estimate.
-    gyro_gm_rps, accel_gm_mps2 : (runs, 3), body, Gauss-Markov in-run bias estimates
-        (compensated too; they decay as ``exp(-t / T)`` between updates), zero without one.
-    gauss_markov : :attr:`NoiseModel.gauss_markov`.
+    truth : the truth trajectory (mechanization, output grid, NED and geodetic track).
+    model : the noise model (prior means, Gauss-Markov processes).
+    n_runs : runs in the batch.
+    delta_theta_b, delta_v_b : (steps, 3), rad and m/s, body, raw increments shared by the
+        runs (the truth's ideal ones, or a log's measured ones).
+    imu_errors : the IMU error model of the runs added to them
+        (:meth:`navtrade.sensors.imu.IncrementErrors.kernel_args`, or
+        :func:`navtrade.sensors._imu_kernel.no_errors` for measured increments).
+    record_biases : keep the bias estimates at every output sample.
     """
 
-    mechanization: Mechanization
-    C_nb: np.ndarray
-    velocity: np.ndarray
-    position: np.ndarray
-    gyro_bias_rps: np.ndarray
-    accel_bias_mps2: np.ndarray
-    vo_error_m: np.ndarray
-    vo_drift_mps: np.ndarray
-    gyro_gm_rps: np.ndarray
-    accel_gm_mps2: np.ndarray
-    gauss_markov: tuple[tuple[float, float], tuple[float, float]] | None
+    def __init__(self, truth: Truth, model: NoiseModel, n_runs: int, delta_theta_b: np.ndarray, delta_v_b: np.ndarray,
+                 imu_errors: tuple, record_biases: bool = False):
+        from navtrade.fusion import _eskf_kernel  # numba loads on the first filter run, not at import
 
-    @classmethod
-    def at_truth(cls, truth: Truth, model: NoiseModel, n_runs: int) -> NominalState:
-        """The true navigation state; biases and VO drift at their known means."""
-        C_nb, velocity, position = truth.mechanization.initial_state(truth)
-        runs = (n_runs,)
-        return cls(
-            truth.mechanization,
-            np.broadcast_to(C_nb, runs + (3, 3)).copy(),
-            np.broadcast_to(velocity, runs + (3,)).copy(),
-            np.broadcast_to(position, runs + (3,)).copy(),
-            np.full(runs + (3,), model.gyro_uniform_mean_rps),
-            np.full(runs + (3,), model.accel_uniform_mean_mps2),
-            np.zeros(runs + (2,)),
-            np.full(runs + (2,), model.vo_drift_mean_mps),
-            np.zeros(runs + (3,)),
-            np.zeros(runs + (3,)),
-            model.gauss_markov,
-        )
+        self._kernel = _eskf_kernel
+        mechanization = truth.mechanization
+        C_nb, velocity, position = mechanization.initial_state(truth)
+        bias = np.empty((n_runs, 2, 3))
+        bias[:, 0], bias[:, 1] = model.gyro_uniform_mean_rps, model.accel_uniform_mean_mps2
+        vo = np.zeros((n_runs, 2, 2))
+        vo[:, 1] = model.vo_drift_mean_mps
+        self.state = (_per_run(C_nb, n_runs), _per_run(velocity, n_runs), _per_run(position, n_runs), bias,
+                      np.zeros((n_runs, 2, 3)), vo, np.zeros((n_runs, 2, 3)), np.zeros((n_runs, 2, 3)), np.empty((n_runs, 3)))
+        h, steps = truth.imu_step_s, len(delta_theta_b)
+        if model.gauss_markov is None:
+            decay_mid, decay_end = np.zeros((2, 0)), np.zeros((2, 1))
+        else:  # exp(-t / T) of the estimates at mid-step and after a segment of each length
+            time_s = np.array([[model.gauss_markov[0][1]], [model.gauss_markov[1][1]]])
+            decay_mid = np.exp(-((np.arange(steps) + 0.5) * h) / time_s)
+            decay_end = np.exp(-np.arange(steps + 1) * h / time_s)
+        geodetic = truth.position_geodetic if truth.position_geodetic is not None else np.zeros((0, 3))
+        # writeable copies (the cached truth's are read-only): one array type, one compiled loop
+        self.flight = (_eskf_kernel.CODES[mechanization.name], np.array(delta_theta_b, dtype=float),
+                       np.array(delta_v_b, dtype=float), float(h), int(truth.step_ratio),
+                       np.array(truth.position_n, dtype=float), np.array(geodetic, dtype=float),
+                       decay_mid, decay_end, model.gauss_markov is not None)
+        self.imu_errors = imu_errors
+        samples = len(truth.output_time_s)
+        self.error_n = np.full((n_runs, samples, 3), np.nan)  # every sample is written
+        self.bias_n = np.empty((n_runs, samples if record_biases else 0, 2, 3))
+        self.n_states = model.n_states
 
-    def propagate(self, delta_theta_b: np.ndarray, delta_v_b: np.ndarray, step_s: float):
-        """Strapdown over measured increments (runs, steps, 3) with the bias compensation held.
+    C_nb = property(lambda self: self.state[0], doc="(runs, 3, 3), body-to-NED.")
+    predicted_n = property(lambda self: self.state[8], doc="(runs, 3), m, NED about the truth: the position where :meth:`advance` paused.")
+    vo_drift_mps = property(lambda self: self.state[5][:, 1], doc="(runs, 2), m/s, NED x/y, VO drift estimate.")
 
-        Returns the state at the last sample and the solution along the segment
-        (:class:`navtrade.mechanization.Strapdown`, (runs, steps + 1, ...)).
+    def advance(self, updates: Updates, begin: int, end: int, resume: bool = False, pause: bool = False) -> None:
+        """Fly the runs over events ``begin..end-1`` of ``updates``: propagate, update, inject.
+
+        ``pause``: stop the last event after its VO update (:attr:`predicted_n` then holds the
+        position an SM fix is computed from); ``resume``: start the first one there.
         """
-        steps = delta_theta_b.shape[1]
-        gyro, accel = self.gyro_bias_rps[:, None, :], self.accel_bias_mps2[:, None, :]
-        gm = {}
-        if self.gauss_markov is not None:
-            (_, time_g), (_, time_a) = self.gauss_markov
-            mid_s = (np.arange(steps) + 0.5)[None, :, None] * step_s  # mid-step decay
-            gyro = gyro + self.gyro_gm_rps[:, None, :] * np.exp(-mid_s / time_g)
-            accel = accel + self.accel_gm_mps2[:, None, :] * np.exp(-mid_s / time_a)
-            gm = {"gyro_gm_rps": self.gyro_gm_rps * np.exp(-steps * step_s / time_g),
-                  "accel_gm_mps2": self.accel_gm_mps2 * np.exp(-steps * step_s / time_a)}
-        segment = self.mechanization.propagate(
-            self.C_nb, self.velocity, self.position, delta_theta_b - gyro * step_s, delta_v_b - accel * step_s, step_s,
-        )
-        return replace(
-            self, C_nb=segment.C_nb[:, -1], velocity=segment.velocity[:, -1], position=segment.position[:, -1],
-            vo_error_m=self.vo_error_m + self.vo_drift_mps * (steps * step_s),  # follows its drift estimate
-            **gm,
-        ), segment
+        kernel = self._kernel.SERIAL_ADVANCE if len(self.error_n) == 1 else self._kernel.advance
+        kernel(self.state, self.flight, self.imu_errors, updates.args(self.n_states), (self.error_n, self.bias_n),
+               int(begin), int(end), bool(resume), bool(pause))
 
-    def inject(self, dx: np.ndarray) -> NominalState:
+    def inject(self, dx: np.ndarray) -> None:
         """Remove estimated errors dx (runs, n_states) (then the error state is 0).
 
         ``x <- x - dx`` for position, velocity, biases and VO states; attitude
         ``C_nb <- exp([phi x]) C_nb`` since ``C_true = (I + [phi x]) C_est``. The reset
         Jacobian is taken as the identity (first order in phi).
         """
-        return replace(
-            self,
-            C_nb=kinematics.rotation_matrices(dx[:, ATT]) @ self.C_nb,
-            velocity=self.velocity - dx[:, VEL],
-            position=self.mechanization.correct_position(self.position, dx[:, POS]),
-            gyro_bias_rps=self.gyro_bias_rps - dx[:, BG],
-            accel_bias_mps2=self.accel_bias_mps2 - dx[:, BA],
-            vo_error_m=self.vo_error_m - dx[:, EVO],
-            vo_drift_mps=self.vo_drift_mps - dx[:, DVO],
-            gyro_gm_rps=self.gyro_gm_rps - dx[:, GM_G] if self.gauss_markov else self.gyro_gm_rps,
-            accel_gm_mps2=self.accel_gm_mps2 - dx[:, GM_A] if self.gauss_markov else self.accel_gm_mps2,
+        self._kernel.inject(self.state, self.flight[0], self.flight[-1], np.ascontiguousarray(dx, dtype=float))
+
+
+@dataclass(frozen=True)
+class Updates:
+    """The update events of a batch of runs (the compiled loop's ``plan``).
+
+    Attributes
+    ----------
+    ends : (events,) IMU samples where the runs stop, increasing; the last is the flight's end.
+    vo_epoch, sm_fix : (events,) VO epoch and SM fix updated there, -1 if none.
+    K_vo : (epochs, n, 3) and K_sm : (fixes, n, 2) gains (:class:`Schedule`).
+    limit_m : (fixes, 2) gate per axis, ``k sqrt(S_ii)``, m (inf without a gate).
+    z_vo : (runs, epochs, 3) VO north/east and baro down observations, m, NED.
+    z_sm : (runs, fixes, 2) SM fixes, m, NED north/east (NaN: none; filled in the loop with
+        ``sm_fixes``).
+    accepted : (runs, fixes) bool, written: SM fixes that passed the gate.
+    """
+
+    ends: np.ndarray
+    vo_epoch: np.ndarray
+    sm_fix: np.ndarray
+    K_vo: np.ndarray
+    K_sm: np.ndarray
+    limit_m: np.ndarray
+    z_vo: np.ndarray
+    z_sm: np.ndarray
+    accepted: np.ndarray
+
+    @classmethod
+    def of(cls, scenario: Scenario, truth: Truth, sched: Schedule, errors: _Errors, in_loop: bool) -> Updates:
+        """The schedule's updates with the batch's measurement errors (``in_loop``: SM fixes to come)."""
+        steps = len(truth.delta_theta_b)
+        tail = [] if len(sched.events) and sched.events[-1] == steps else [steps]
+        vo_at, sm_at = _epochs(scenario, truth)
+        n_runs = len(errors.vo_m)
+        z_vo = np.empty((n_runs, len(vo_at), 3))
+        z_vo[..., :2] = truth.position_n[vo_at, :2] + errors.vo_m
+        z_vo[..., 2] = truth.position_n[vo_at, 2] + errors.baro_m
+        z_sm = np.full(errors.sm_m.shape, np.nan) if in_loop else truth.position_n[sm_at, :2] + errors.sm_m
+        gate = scenario.fusion.sm_gate_sigma
+        diagonal = np.diagonal(sched.S_sm, axis1=1, axis2=2)
+        limit = np.full(diagonal.shape, np.inf) if gate is None else gate * np.sqrt(diagonal)
+        return cls(
+            np.concatenate([sched.events, tail]).astype(np.int64),
+            np.concatenate([sched.vo_epoch, [-1] * len(tail)]).astype(np.int64),
+            np.concatenate([sched.sm_fix, [-1] * len(tail)]).astype(np.int64),
+            np.array(sched.K_vo), np.array(sched.K_sm), np.array(limit),  # writeable copies, as in NominalState
+            z_vo, np.array(z_sm), np.ones((n_runs, len(sm_at)), dtype=bool),
         )
 
-    def position_n(self, truth: Truth, sample: int) -> np.ndarray:
-        """Position (runs, 3), m, NED, about the truth (minus ``truth.position_n[sample]``: the error)."""
-        return self.mechanization.position_n(self.position, truth, sample)
+    @classmethod
+    def none(cls, ends: np.ndarray, n_states: int, n_runs: int) -> Updates:
+        """Stops at ``ends`` without updates (they are made outside, :meth:`NominalState.inject`)."""
+        ends = np.asarray(ends, dtype=np.int64)
+        no = np.full(len(ends), -1, dtype=np.int64)
+        return cls(ends, no, no, np.zeros((0, n_states, 3)), np.zeros((0, n_states, 2)), np.zeros((0, 2)),
+                   np.zeros((n_runs, 0, 3)), np.zeros((n_runs, 0, 2)), np.zeros((n_runs, 0), dtype=bool))
+
+    def args(self, n_states: int) -> tuple:
+        return (self.ends, self.vo_epoch, self.sm_fix, self.K_vo, self.K_sm, self.limit_m, self.z_vo, self.z_sm,
+                self.accepted, int(n_states))
 
 
 @dataclass(frozen=True)
@@ -568,122 +608,54 @@ its output sample, the predicted position (runs, 3) (m, NED about the truth), at
 (runs, 2) (m, NED north/east), NaN where none (``scenematch.inloop.FixProvider``)."""
 
 
-def _update(state: NominalState, sched: Schedule, event: int, truth: Truth, errors: _Errors,
-            gate: float | None, accepted: np.ndarray, sm_fixes: SmFixes | None = None) -> NominalState:
-    """The updates of one event (VO + baro, then SM), each ``dx = K y`` then inject.
-
-    ``y`` is the predicted minus the measured observation (= H dx + noise); SM fixes
-    failing the gate (or missing, with ``sm_fixes``) are recorded in ``accepted``
-    (runs, fixes) and not applied.
-    """
-    stop, epoch, fix = sched.events[event], sched.vo_epoch[event], sched.sm_fix[event]
-    true_n = truth.position_n[stop]
-    if epoch >= 0:
-        position_n = state.position_n(truth, stop)
-        y = np.empty((len(position_n), 3))
-        y[:, :2] = position_n[:, :2] + state.vo_error_m - (true_n[:2] + errors.vo_m[:, epoch])
-        y[:, 2] = position_n[:, 2] - (true_n[2] + errors.baro_m[:, epoch])
-        state = state.inject(_dot_rows(y, sched.K_vo[epoch]))
-    if fix >= 0:
-        if sm_fixes is None:
-            y = state.position_n(truth, stop)[:, :2] - (true_n[:2] + errors.sm_m[:, fix])
-        else:  # SM in the loop: fixes from the predicted state, NaN where none
-            predicted_n = state.position_n(truth, stop)
-            prior_cov = sched.S_sm[fix] - sched.noise.r_sm_m2 * np.eye(2)
-            y = predicted_n[:, :2] - sm_fixes(fix, stop // truth.step_ratio, predicted_n, state.C_nb, prior_cov)
-            accepted[:, fix] = np.all(np.isfinite(y), axis=1)
-            y = np.where(accepted[:, fix, None], y, 0.0)
-        dx = _dot_rows(y, sched.K_sm[fix])
-        if gate is not None:
-            limit = gate * np.sqrt(np.diag(sched.S_sm[fix]))
-            accepted[:, fix] &= np.all(np.abs(y) <= limit, axis=1)
-            dx = np.where(accepted[:, fix, None], dx, 0.0)
-        elif sm_fixes is not None:
-            dx = np.where(accepted[:, fix, None], dx, 0.0)
-        state = state.inject(dx)
-    return state
-
-
-class _Record:
-    """Output-sample history of a batch of runs: position errors and bias estimates."""
-
-    def __init__(self, truth: Truth, state: NominalState, biases: bool):
-        self.truth, self.ratio = truth, truth.step_ratio
-        samples = len(truth.output_time_s)
-        n_runs = len(state.position)
-        self.error_n = np.full((n_runs, samples, 3), np.nan)  # every sample is written
-        self.gyro = np.empty((n_runs, samples, 3)) if biases else None
-        self.accel = np.empty((n_runs, samples, 3)) if biases else None
-        self.at(state, 0)
-
-    def inside(self, state: NominalState, segment, start: int, stop: int) -> None:
-        """Output samples strictly inside the segment start..stop (no update there)."""
-        first = -(-(start + 1) // self.ratio) * self.ratio
-        inner = np.arange(first, stop, self.ratio)
-        if len(inner):
-            position_n = state.mechanization.position_n(segment.position[:, inner - start], self.truth, inner)
-            self.error_n[:, inner // self.ratio] = position_n - self.truth.position_n[inner]
-            if self.gyro is not None:
-                self.gyro[:, inner // self.ratio] = state.gyro_bias_rps[:, None]
-                self.accel[:, inner // self.ratio] = state.accel_bias_mps2[:, None]
-
-    def at(self, state: NominalState, sample: int) -> None:
-        """An IMU sample after its updates, if it is an output sample."""
-        if sample % self.ratio == 0:
-            j = sample // self.ratio
-            self.error_n[:, j] = state.position_n(self.truth, sample) - self.truth.position_n[sample]
-            if self.gyro is not None:
-                self.gyro[:, j], self.accel[:, j] = state.gyro_bias_rps, state.accel_bias_mps2
 
 
 def run(
     scenario: Scenario,
     truth: Truth,
-    gyro_error: np.ndarray,
-    accel_error: np.ndarray,
     runs: np.ndarray,
     record_biases: bool = False,
     sm_fixes: SmFixes | None = None,
 ) -> EskfResult:
     """Fly every run with the closed-loop ESKF: propagate, update, inject.
 
+    The IMU errors of the runs (:func:`navtrade.sensors.imu.error_model`, the same as the
+    free INS's) are generated inside the compiled loop.
+
     Parameters
     ----------
     scenario : the scenario (sensors, fusion tuning, seed).
     truth : its truth trajectory (``experiments.montecarlo.truth_of``), which carries
         the mechanization.
-    gyro_error, accel_error : (runs, imu steps, 3), rad and m/s, increment errors
-        added to ``truth.delta_theta_b`` and ``truth.delta_v_b``.
-    runs : run indices (they key the VO, baro and SM draws).
+    runs : run indices (they key the IMU, VO, baro and SM draws).
     record_biases : keep the bias estimates at every output sample.
-    sm_fixes : SM fixes in the loop (:data:`SmFixes`) instead of the statistical model.
+    sm_fixes : SM fixes in the loop (:data:`SmFixes`) instead of the statistical model:
+        the runs advance from one fix to the next, each fix computed from their predicted state.
     """
     sched = schedule(scenario)
     runs = np.asarray(runs)
-    errors = _Errors.draw(scenario, truth, runs)
-    accepted = np.ones((len(runs), len(sched.S_sm)), dtype=bool)
-    theta_meas, dv_meas = truth.mechanization.corrected_increments(
-        truth.delta_theta_b + gyro_error, truth.delta_v_b + accel_error)
-    state = NominalState.at_truth(truth, sched.noise, len(runs))
-    record = _Record(truth, state, record_biases)
-    steps = len(truth.delta_theta_b)
-    ends = list(sched.events) + ([steps] if (not len(sched.events) or sched.events[-1] != steps) else [])
-    start = 0
-    for event, stop in enumerate(ends):
-        state, segment = state.propagate(theta_meas[:, start:stop], dv_meas[:, start:stop], truth.imu_step_s)
-        record.inside(state, segment, start, stop)
-        if event < len(sched.events):
-            state = _update(state, sched, event, truth, errors, scenario.fusion.sm_gate_sigma, accepted, sm_fixes)
-        record.at(state, stop)
-        start = stop
-    return EskfResult(record.error_n, record.gyro, record.accel, state.vo_drift_mps, accepted)
+    imu = imu_model.error_model(scenario.imu, truth.imu_step_s, len(truth.delta_theta_b), scenario.montecarlo.seed, runs)
+    state = NominalState(truth, sched.noise, len(runs), truth.delta_theta_b, truth.delta_v_b, imu.kernel_args(),
+                         record_biases)
+    updates = Updates.of(scenario, truth, sched, _Errors.draw(scenario, truth, runs), in_loop=sm_fixes is not None)
+    begin, resume = 0, False
+    if sm_fixes is not None:
+        for event in np.flatnonzero(updates.sm_fix >= 0):
+            state.advance(updates, begin, event + 1, resume, pause=True)
+            fix = updates.sm_fix[event]
+            prior_cov = sched.S_sm[fix] - sched.noise.r_sm_m2 * np.eye(2)
+            updates.z_sm[:, fix] = sm_fixes(fix, updates.ends[event] // truth.step_ratio, state.predicted_n.copy(),
+                                            state.C_nb.copy(), prior_cov)
+            begin, resume = event, True
+    state.advance(updates, begin, len(updates.ends), resume)
+    biases = state.bias_n if record_biases else None
+    return EskfResult(state.error_n, None if biases is None else biases[:, :, 0].copy(),
+                      None if biases is None else biases[:, :, 1].copy(), state.vo_drift_mps.copy(), updates.accepted)
 
 
-def position_errors(
-    scenario: Scenario, truth: Truth, gyro_error: np.ndarray, accel_error: np.ndarray, runs: np.ndarray
-) -> np.ndarray:
+def position_errors(scenario: Scenario, truth: Truth, runs: np.ndarray) -> np.ndarray:
     """Navigation position errors of the ESKF at the output samples, m, NED, (runs, samples, 3).
 
     See :func:`run` for the parameters.
     """
-    return run(scenario, truth, gyro_error, accel_error, runs).position_error_n
+    return run(scenario, truth, runs).position_error_n

@@ -378,11 +378,11 @@ def position_errors(scenario: Scenario, runs: np.ndarray, records: list | None =
     truth = montecarlo.truth_of(scenario)
     runs = np.asarray(runs)
     provider = FixProvider(scenario, truth, runs)
-    gyro, accel = montecarlo.imu_errors(scenario, runs)
     if scenario.fusion.model == "eskf":
-        result = eskf.run(scenario, truth, gyro, accel, runs, sm_fixes=provider)
+        result = eskf.run(scenario, truth, runs, sm_fixes=provider)
         errors, accepted = result.position_error_n, result.sm_accepted
     else:
+        gyro, accel = montecarlo.imu_errors(scenario, runs)
         ins_errors = montecarlo.ins_position_errors(scenario, runs)
         sm = models.sm_epochs(scenario.sm, scenario.trajectory.step_s, len(truth.output_time_s))
         C_nb = ins.integrate(truth, gyro, accel).C_nb[:, sm.indices * truth.step_ratio]

@@ -1,0 +1,270 @@
+"""The ESKF's run loop, compiled (numba, cached on disk): the one implementation of
+"propagate, update, inject" of :mod:`navtrade.fusion.eskf`.
+
+Per run (``prange`` over runs), over the update events ``begin..end-1``: the strapdown
+of the run's mechanization on the measured increments (ideal plus the IMU error of
+:func:`navtrade.sensors._imu_kernel.sample_error`, generated in the loop; ``wgs84``:
+coning/sculling-corrected from the previous increment, carried in the state) minus the
+bias compensation; the position errors (and bias estimates) at the output samples
+inside the segment; at the event the VO + baro update, then the SM update (gated),
+each ``dx = K y`` with the precomputed gain and injected; the output sample there.
+Memory is the runs' states and their outputs, O(runs x output samples).
+
+``pause`` stops the last event after its VO update (the predicted position is written
+out for an SM fix computed in Python, ``eskf.SmFixes``); ``resume`` starts the first
+event there. The arithmetic and its order are those of the numpy loop this replaced
+and of :mod:`navtrade._strapdown` (the same primitives, inlined); numba's disk cache
+checks this file only: after editing ``_strapdown.py``, ``earth.py`` or
+``sensors/_imu_kernel.py``, delete ``fusion/__pycache__/_eskf_kernel.*``.
+
+Arguments (C-contiguous float64 unless said):
+
+``state``
+    ``C_nb`` (runs, 3, 3), ``velocity`` (runs, 3), ``position`` (runs, 3) (``wgs84``:
+    latitude, longitude rad, height m), ``bias`` (runs, 2, 3) gyro rad/s and accelerometer
+    m/s^2 compensation, ``gm`` (runs, 2, 3) Gauss-Markov estimates, ``vo`` (runs, 2, 2) VO
+    error m and drift m/s (NED x/y), ``imu_gm`` (runs, 2, 3) the IMU model's Gauss-Markov
+    state, ``previous`` (runs, 2, 3) the last raw increments, ``predicted_n`` (runs, 3) m;
+``flight``
+    mechanization code, raw increments ``delta_theta_b``, ``delta_v_b`` (steps, 3) shared by
+    the runs, ``step_s``, output ``ratio``, ``truth_n`` (steps + 1, 3) m and ``geodetic``
+    (steps + 1, 3) or (0, 3), the mid-step and end-of-segment decays ``exp(-t / T)`` (2, L)
+    and (2, L + 1) of the Gauss-Markov estimates and whether there are any;
+``plan``
+    ``ends`` (events,) int IMU samples, ``vo_epoch`` and ``sm_fix`` (events,) int (-1: none),
+    ``K_vo`` (epochs, n, 3), ``K_sm`` (fixes, n, 2), ``limit`` (fixes, 2) m gate (inf:
+    none), ``z_vo`` (runs, epochs, 3) and ``z_sm`` (runs, fixes, 2) m observations (NaN: no
+    fix), ``accepted`` (runs, fixes) bool out, ``n_states``;
+``records``
+    ``error_n`` (runs, samples, 3) m and ``bias_n`` (runs, samples or 0, 2, 3), written.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+import navtrade.earth as earth
+from navtrade._strapdown import _cross_columns, _matmul, _rotation, _serial  # also registers earth's functions
+from navtrade.sensors._imu_kernel import sample_error
+from navtrade.units import G0_MPS2
+
+KINEMATIC, LOCAL_LEVEL, WGS84 = 0, 1, 2
+CODES = {"kinematic": KINEMATIC, "local-level": LOCAL_LEVEL, "wgs84": WGS84}
+"""The kernel's code of each ``ins.mechanization``."""
+
+
+@njit(cache=True, inline="always")
+def _position_n(mechanization, p, truth_n, geodetic, sample, out):
+    """``Mechanization.position_n`` of one position at IMU sample ``sample`` into ``out``."""
+    if mechanization == WGS84:
+        lat_t, lon_t, height_t = geodetic[sample, 0], geodetic[sample, 1], geodetic[sample, 2]
+        meridian, prime_vertical = earth.radii_m(lat_t)
+        north = (p[0] - lat_t) * (meridian + height_t)
+        delta_lon = (p[1] - lon_t + np.pi) % (2.0 * np.pi) - np.pi  # across +-180 deg
+        east = delta_lon * (prime_vertical + height_t) * np.cos(lat_t)
+        down = height_t - p[2]
+        out[0], out[1], out[2] = truth_n[sample, 0] + north, truth_n[sample, 1] + east, truth_n[sample, 2] + down
+    else:
+        for i in range(3):
+            out[i] = p[i]
+
+
+@njit(cache=True, inline="always")
+def _record(mechanization, p, bias, truth_n, geodetic, sample, r, j, work, error_n, bias_n):
+    _position_n(mechanization, p, truth_n, geodetic, sample, work)
+    for i in range(3):
+        error_n[r, j, i] = work[i] - truth_n[sample, i]
+    if bias_n.shape[1] > 0:
+        for t in range(2):
+            for i in range(3):
+                bias_n[r, j, t, i] = bias[t, i]
+
+
+@njit(cache=True, inline="always")
+def _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product):
+    """Remove the estimated errors dx (n,): ``C <- exp([phi x]) C``, the rest subtracted
+    (``wgs84``: the NED position error through the radii at the estimate)."""
+    _rotation(dx[6], dx[7], dx[8], rotation)
+    _matmul(rotation, C, product)
+    for i in range(3):
+        for m in range(3):
+            C[i, m] = product[i, m]
+    for i in range(3):
+        v[i] -= dx[3 + i]
+    if mechanization == WGS84:
+        meridian, prime_vertical = earth.radii_m(p[0])
+        lat = p[0] - dx[0] / (meridian + p[2])
+        lon = p[1] - dx[1] / ((prime_vertical + p[2]) * np.cos(p[0]))
+        p[0], p[1], p[2] = lat, lon, p[2] + dx[2]
+    else:
+        for i in range(3):
+            p[i] -= dx[i]
+    for i in range(3):
+        bias[0, i] -= dx[9 + i]
+        bias[1, i] -= dx[12 + i]
+    for i in range(2):
+        vo[0, i] -= dx[15 + i]
+        vo[1, i] -= dx[17 + i]
+    if has_gm:
+        for i in range(3):
+            gm[0, i] -= dx[19 + i]
+            gm[1, i] -= dx[22 + i]
+
+
+@njit(cache=True, inline="always")
+def _gain(K, y, n, dx):
+    """``dx = K y`` (n,), each row summed in order (as numpy's row sums)."""
+    for i in range(n):
+        s = K[i, 0] * y[0]
+        for j in range(1, len(y)):
+            s += K[i, j] * y[j]
+        dx[i] = s
+
+
+@njit(cache=True)
+def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, work):
+    """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
+    held (the Gauss-Markov estimates decaying), recording the output samples inside."""
+    mechanization, delta_theta_b, delta_v_b, h, ratio, truth_n, geodetic, decay_mid, decay_end, has_gm = flight
+    C_next, step = np.empty((3, 3)), np.empty((3, 3))
+    e_theta, e_v, theta, dv = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    sigma, du, v_n, v_next, u = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    gravity_step = G0_MPS2 * h  # NED gravity (0, 0, g0) over one step, m/s
+    if mechanization == KINEMATIC:
+        for i in range(3):
+            v_n[i] = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
+    for k in range(start, stop):
+        sample_error(errors, r, k, 0, delta_theta_b[k], imu_gm, e_theta)
+        sample_error(errors, r, k, 1, delta_v_b[k], imu_gm, e_v)
+        for i in range(3):
+            theta[i] = delta_theta_b[k, i] + e_theta[i]
+            dv[i] = delta_v_b[k, i] + e_v[i]
+        if mechanization == WGS84:  # Wgs84.corrected_increments, from the previous raw increments
+            pt, pv = previous[0], previous[1]
+            for i in range(3):
+                a, b = (i + 1) % 3, (i + 2) % 3
+                sigma[i] = theta[i] + (pt[a] * theta[b] - pt[b] * theta[a]) / 12.0
+                du[i] = (dv[i] + 0.5 * (theta[a] * dv[b] - theta[b] * dv[a])
+                         + ((pt[a] * dv[b] - pt[b] * dv[a]) + (pv[a] * theta[b] - pv[b] * theta[a])) / 12.0)
+            for i in range(3):
+                pt[i], pv[i] = theta[i], dv[i]
+        else:
+            for i in range(3):
+                sigma[i], du[i] = theta[i], dv[i]
+        for i in range(3):  # the compensation: measured minus estimated bias times h
+            gyro, accel = bias[0, i], bias[1, i]
+            if has_gm:
+                gyro = gyro + gm[0, i] * decay_mid[0, k - start]
+                accel = accel + gm[1, i] * decay_mid[1, k - start]
+            sigma[i] = sigma[i] - gyro * h
+            du[i] = du[i] - accel * h
+        if mechanization == KINEMATIC:  # _strapdown.kinematic
+            _rotation(sigma[0], sigma[1], sigma[2], step)
+            _matmul(C, step, C_next)
+            for i in range(3):
+                for m in range(3):
+                    C[i, m] = C_next[i, m]
+            for i in range(3):
+                v[i] += du[i]
+            for i in range(3):
+                v_step = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
+                p[i] += 0.5 * h * (v_n[i] + v_step)
+                v_n[i] = v_step
+        elif mechanization == LOCAL_LEVEL:  # _strapdown.local_level
+            _rotation(0.5 * sigma[0], 0.5 * sigma[1], 0.5 * sigma[2], step)
+            _matmul(C, step, C_next)  # C_mid
+            for i in range(3):
+                v_next[i] = v[i] + (C_next[i, 0] * du[0] + C_next[i, 1] * du[1] + C_next[i, 2] * du[2])
+            v_next[2] += gravity_step
+            for i in range(3):
+                p[i] += 0.5 * h * (v[i] + v_next[i])
+                v[i] = v_next[i]
+            _rotation(sigma[0], sigma[1], sigma[2], step)
+            _matmul(C, step, C_next)
+            for i in range(3):
+                for m in range(3):
+                    C[i, m] = C_next[i, m]
+        else:  # _strapdown.wgs84
+            zn, ze, zd, drift_n, drift_e, drift_d, north_scale, east_scale = earth.strapdown_step_terms(
+                p[0], p[2], v[0], v[1], v[2], h)
+            for i in range(3):
+                u[i] = C[i, 0] * du[0] + C[i, 1] * du[1] + C[i, 2] * du[2]
+            v_next[0] = v[0] + u[0] - 0.5 * (ze * u[2] - zd * u[1]) + drift_n
+            v_next[1] = v[1] + u[1] - 0.5 * (zd * u[0] - zn * u[2]) + drift_e
+            v_next[2] = v[2] + u[2] - 0.5 * (zn * u[1] - ze * u[0]) + drift_d
+            p[0] += 0.5 * h * (v[0] + v_next[0]) * north_scale
+            p[1] += 0.5 * h * (v[1] + v_next[1]) * east_scale
+            p[2] -= 0.5 * h * (v[2] + v_next[2])
+            for i in range(3):
+                v[i] = v_next[i]
+            _cross_columns(zn, ze, zd, C, C_next)  # SC
+            _cross_columns(zn, ze, zd, C_next, step)  # SSC
+            for i in range(3):
+                for m in range(3):
+                    C_next[i, m] = C[i, m] - C_next[i, m] + 0.5 * step[i, m]  # C_frame
+            _rotation(sigma[0], sigma[1], sigma[2], step)
+            _matmul(C_next, step, C)
+        if (k + 1) % ratio == 0 and k + 1 < stop:
+            _record(mechanization, p, bias, truth_n, geodetic, k + 1, r, (k + 1) // ratio, work, error_n, bias_n)
+
+
+@njit(cache=True, parallel=True)
+def advance(state, flight, errors, plan, records, begin, end, resume, pause):
+    """Advance every run over events ``begin..end-1`` (see the module docstring)."""
+    C_all, v_all, p_all, bias_all, gm_all, vo_all, imu_gm_all, previous_all, predicted_all = state
+    mechanization, _, _, h, ratio, truth_n, geodetic, _, decay_end, has_gm = flight
+    ends, vo_epoch, sm_fix, K_vo, K_sm, limit, z_vo, z_sm, accepted, n_states = plan
+    error_n, bias_n = records
+    for r in prange(C_all.shape[0]):
+        C, v, p, bias, gm, vo = C_all[r], v_all[r], p_all[r], bias_all[r], gm_all[r], vo_all[r]
+        rotation, product = np.empty((3, 3)), np.empty((3, 3))
+        work, dx, y3, y2 = np.empty(3), np.empty(n_states), np.empty(3), np.empty(2)
+        if begin == 0 and not resume:
+            _record(mechanization, p, bias, truth_n, geodetic, 0, r, 0, work, error_n, bias_n)
+        for e in range(begin, end):
+            stop = ends[e]
+            if not (resume and e == begin):
+                start = ends[e - 1] if e > 0 else 0
+                _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm_all[r], previous_all[r],
+                           error_n, bias_n, work)
+                for i in range(2):  # the VO error follows its drift estimate
+                    vo[0, i] = vo[0, i] + vo[1, i] * ((stop - start) * h)
+                if has_gm:
+                    for t in range(2):
+                        for i in range(3):
+                            gm[t, i] = gm[t, i] * decay_end[t, stop - start]
+                epoch = vo_epoch[e]
+                if epoch >= 0:  # VO + baro: y = predicted - measured
+                    _position_n(mechanization, p, truth_n, geodetic, stop, work)
+                    y3[0] = work[0] + vo[0, 0] - z_vo[r, epoch, 0]
+                    y3[1] = work[1] + vo[0, 1] - z_vo[r, epoch, 1]
+                    y3[2] = work[2] - z_vo[r, epoch, 2]
+                    _gain(K_vo[epoch], y3, n_states, dx)
+                    _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product)
+                if pause and e == end - 1:  # the SM fix comes from Python
+                    _position_n(mechanization, p, truth_n, geodetic, stop, predicted_all[r])
+                    break
+            fix = sm_fix[e]
+            if fix >= 0:  # SM, gated; a missing fix (NaN) is rejected
+                _position_n(mechanization, p, truth_n, geodetic, stop, work)
+                y2[0], y2[1] = work[0] - z_sm[r, fix, 0], work[1] - z_sm[r, fix, 1]
+                ok = np.isfinite(y2[0]) and np.isfinite(y2[1]) and abs(y2[0]) <= limit[fix, 0] and abs(y2[1]) <= limit[fix, 1]
+                accepted[r, fix] = ok
+                if ok:
+                    _gain(K_sm[fix], y2, n_states, dx)
+                    _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product)
+            if stop % ratio == 0:
+                _record(mechanization, p, bias, truth_n, geodetic, stop, r, stop // ratio, work, error_n, bias_n)
+
+
+@njit(cache=True)
+def inject(state, mechanization, has_gm, dx):
+    """Remove estimated errors dx (runs, n) from every run's state (an update made outside)."""
+    C_all, v_all, p_all, bias_all, gm_all, vo_all = state[:6]
+    rotation, product = np.empty((3, 3)), np.empty((3, 3))
+    for r in range(C_all.shape[0]):
+        _inject(mechanization, dx[r], has_gm, C_all[r], v_all[r], p_all[r], bias_all[r], gm_all[r], vo_all[r],
+                rotation, product)
+
+
+SERIAL_ADVANCE = _serial(advance)
+""":func:`advance` without threads, for one run (waking the thread pool costs more than its work)."""
