@@ -86,6 +86,36 @@ def _outputs(runs, out, attitude):
     return np.empty((runs, kept, 3, 3)), np.empty((runs, kept, 3)), np.empty((runs, kept, 3)), np.empty((runs, out, 3))
 
 
+@njit(cache=True, inline="always")
+def kinematic_step(C, C_next, step, v_b, v_n, p, dtheta, dv, step_s):
+    """One step of :func:`kinematic` on the increments dtheta, dv (3,): ``C_next``, ``v_b``,
+    ``v_n``, ``p`` updated (``step`` is scratch); the caller makes ``C_next`` its C."""
+    _rotation(dtheta[0], dtheta[1], dtheta[2], step)
+    _matmul(C, step, C_next)
+    for i in range(3):
+        v_b[i] += dv[i]
+    for i in range(3):
+        v_next = C_next[i, 0] * v_b[0] + C_next[i, 1] * v_b[1] + C_next[i, 2] * v_b[2]
+        p[i] += 0.5 * step_s * (v_n[i] + v_next)
+        v_n[i] = v_next
+
+
+@njit(cache=True, inline="always")
+def local_level_step(C, C_next, step, v, v_next, p, dtheta, dv, step_s):
+    """One step of :func:`local_level` on the increments dtheta, dv (3,): ``C_next``, ``v``,
+    ``p`` updated (``step``, ``v_next`` are scratch); the caller makes ``C_next`` its C."""
+    _rotation(0.5 * dtheta[0], 0.5 * dtheta[1], 0.5 * dtheta[2], step)
+    _matmul(C, step, C_next)  # C_mid
+    for i in range(3):
+        v_next[i] = v[i] + (C_next[i, 0] * dv[0] + C_next[i, 1] * dv[1] + C_next[i, 2] * dv[2])
+    v_next[2] += G0_MPS2 * step_s  # NED gravity (0, 0, g0) over one step, m/s
+    for i in range(3):
+        p[i] += 0.5 * step_s * (v[i] + v_next[i])
+        v[i] = v_next[i]
+    _rotation(dtheta[0], dtheta[1], dtheta[2], step)
+    _matmul(C, step, C_next)
+
+
 @njit(cache=True, parallel=True)
 def kinematic(C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
     """The paper's recursion per step k: ``C[k+1] = C[k] exp([dtheta x])``,
@@ -104,15 +134,11 @@ def kinematic(C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors,
             dtheta, dv = delta_theta_b[b, k], delta_v_b[b, k]
             sample_error(errors, r, k, 0, dtheta, gm_state, e_theta)
             sample_error(errors, r, k, 1, dv, gm_state, e_v)
-            _rotation(dtheta[0] + e_theta[0], dtheta[1] + e_theta[1], dtheta[2] + e_theta[2], step)
-            _matmul(C, step, C_next)
+            for i in range(3):
+                e_theta[i] = dtheta[i] + e_theta[i]
+                e_v[i] = dv[i] + e_v[i]
+            kinematic_step(C, C_next, step, v_b, v_n, p, e_theta, e_v, step_s)
             C, C_next = C_next, C
-            for i in range(3):
-                v_b[i] += dv[i] + e_v[i]
-            for i in range(3):
-                v_next = C[i, 0] * v_b[0] + C[i, 1] * v_b[1] + C[i, 2] * v_b[2]
-                p[i] += 0.5 * step_s * (v_n[i] + v_next)
-                v_n[i] = v_next
             if (k + 1) % every == 0:
                 _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out)
     return C_out, velocity_out, velocity_n_out, position_out
@@ -124,7 +150,6 @@ def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, error
     with ``C_mid = C[k] exp([dtheta / 2 x])``, the trapezoid position, ``C[k+1] = C[k] exp([dtheta x])``."""
     runs, steps = C_nb0.shape[0], delta_theta_b.shape[1]
     out = steps // every + 1
-    gravity_step = G0_MPS2 * step_s  # NED gravity (0, 0, g0) over one step, m/s
     C_out, velocity_out, _, position_out = _outputs(runs, out, attitude)
     for r in prange(runs):
         b = np.int64(r) if delta_theta_b.shape[0] > 1 else np.int64(0)  # one type: a prange index may be unsigned
@@ -138,16 +163,7 @@ def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, error
             for i in range(3):
                 dtheta[i] = delta_theta_b[b, k, i] + dtheta[i]
                 dv[i] = delta_v_b[b, k, i] + dv[i]
-            _rotation(0.5 * dtheta[0], 0.5 * dtheta[1], 0.5 * dtheta[2], step)
-            _matmul(C, step, C_next)  # C_mid
-            for i in range(3):
-                v_next[i] = v[i] + (C_next[i, 0] * dv[0] + C_next[i, 1] * dv[1] + C_next[i, 2] * dv[2])
-            v_next[2] += gravity_step
-            for i in range(3):
-                p[i] += 0.5 * step_s * (v[i] + v_next[i])
-                v[i] = v_next[i]
-            _rotation(dtheta[0], dtheta[1], dtheta[2], step)
-            _matmul(C, step, C_next)
+            local_level_step(C, C_next, step, v, v_next, p, dtheta, dv, step_s)
             C, C_next = C_next, C
             if (k + 1) % every == 0:
                 _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
@@ -161,6 +177,31 @@ def _cross_columns(zeta_n, zeta_e, zeta_d, A, out):
         out[0, j] = zeta_e * A[2, j] - zeta_d * A[1, j]
         out[1, j] = zeta_d * A[0, j] - zeta_n * A[2, j]
         out[2, j] = zeta_n * A[1, j] - zeta_e * A[0, j]
+
+
+@njit(cache=True, inline="always")
+def wgs84_step(C, C_next, step, SC, SSC, C_frame, v, v_next, u, p, sigma, dv, h):
+    """One step of :func:`wgs84` on the corrected increments sigma, dv (3,): ``C_next``, ``v``,
+    ``p`` updated (the others are scratch); the caller makes ``C_next`` its C."""
+    zn, ze, zd, drift_n, drift_e, drift_d, north_scale, east_scale = earth.strapdown_step_terms(
+        p[0], p[2], v[0], v[1], v[2], h)
+    for i in range(3):
+        u[i] = C[i, 0] * dv[0] + C[i, 1] * dv[1] + C[i, 2] * dv[2]
+    v_next[0] = v[0] + u[0] - 0.5 * (ze * u[2] - zd * u[1]) + drift_n
+    v_next[1] = v[1] + u[1] - 0.5 * (zd * u[0] - zn * u[2]) + drift_e
+    v_next[2] = v[2] + u[2] - 0.5 * (zn * u[1] - ze * u[0]) + drift_d
+    p[0] += 0.5 * h * (v[0] + v_next[0]) * north_scale
+    p[1] += 0.5 * h * (v[1] + v_next[1]) * east_scale
+    p[2] -= 0.5 * h * (v[2] + v_next[2])
+    for i in range(3):
+        v[i] = v_next[i]
+    _cross_columns(zn, ze, zd, C, SC)
+    _cross_columns(zn, ze, zd, SC, SSC)
+    for i in range(3):
+        for j in range(3):
+            C_frame[i, j] = C[i, j] - SC[i, j] + 0.5 * SSC[i, j]
+    _rotation(sigma[0], sigma[1], sigma[2], step)
+    _matmul(C_frame, step, C_next)
 
 
 @njit(cache=True, parallel=True)
@@ -185,26 +226,7 @@ def wgs84(C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every):
         u, v_next = np.empty(3), np.empty(3)
         _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
         for k in range(steps):
-            zn, ze, zd, drift_n, drift_e, drift_d, north_scale, east_scale = earth.strapdown_step_terms(
-                p[0], p[2], v[0], v[1], v[2], h)
-            dv = dv_b[r, k]
-            for i in range(3):
-                u[i] = C[i, 0] * dv[0] + C[i, 1] * dv[1] + C[i, 2] * dv[2]
-            v_next[0] = v[0] + u[0] - 0.5 * (ze * u[2] - zd * u[1]) + drift_n
-            v_next[1] = v[1] + u[1] - 0.5 * (zd * u[0] - zn * u[2]) + drift_e
-            v_next[2] = v[2] + u[2] - 0.5 * (zn * u[1] - ze * u[0]) + drift_d
-            p[0] += 0.5 * h * (v[0] + v_next[0]) * north_scale
-            p[1] += 0.5 * h * (v[1] + v_next[1]) * east_scale
-            p[2] -= 0.5 * h * (v[2] + v_next[2])
-            for i in range(3):
-                v[i] = v_next[i]
-            _cross_columns(zn, ze, zd, C, SC)
-            _cross_columns(zn, ze, zd, SC, SSC)
-            for i in range(3):
-                for j in range(3):
-                    C_frame[i, j] = C[i, j] - SC[i, j] + 0.5 * SSC[i, j]
-            _rotation(sigma_b[r, k, 0], sigma_b[r, k, 1], sigma_b[r, k, 2], step)
-            _matmul(C_frame, step, C_next)
+            wgs84_step(C, C_next, step, SC, SSC, C_frame, v, v_next, u, p, sigma_b[r, k], dv_b[r, k], h)
             C, C_next = C_next, C
             if (k + 1) % every == 0:
                 _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)

@@ -13,7 +13,7 @@ Memory is the runs' states and their outputs, O(runs x output samples).
 ``pause`` stops the last event after its VO update (the predicted position is written
 out for an SM fix computed in Python, ``eskf.SmFixes``); ``resume`` starts the first
 event there. The arithmetic and its order are those of the numpy loop this replaced
-and of :mod:`navtrade._strapdown` (the same primitives, inlined); numba's disk cache
+and of :mod:`navtrade._strapdown` (its step functions, inlined); numba's disk cache
 checks this file only: after editing ``_strapdown.py``, ``earth.py`` or
 ``sensors/_imu_kernel.py``, delete ``fusion/__pycache__/_eskf_kernel.*``.
 
@@ -43,9 +43,9 @@ import numpy as np
 from numba import njit, prange
 
 import navtrade.earth as earth
-from navtrade._strapdown import _cross_columns, _matmul, _rotation, _serial  # also registers earth's functions
+from navtrade._strapdown import (  # importing it registers earth's functions with numba
+    _matmul, _rotation, _serial, kinematic_step, local_level_step, wgs84_step)
 from navtrade.sensors._imu_kernel import sample_error
-from navtrade.units import G0_MPS2
 
 KINEMATIC, LOCAL_LEVEL, WGS84 = 0, 1, 2
 CODES = {"kinematic": KINEMATIC, "local-level": LOCAL_LEVEL, "wgs84": WGS84}
@@ -69,6 +69,13 @@ def _position_n(mechanization, p, truth_n, geodetic, sample, out):
 
 
 @njit(cache=True, inline="always")
+def _copy(A, out):
+    for i in range(3):
+        for m in range(3):
+            out[i, m] = A[i, m]
+
+
+@njit(cache=True, inline="always")
 def _record(mechanization, p, bias, truth_n, geodetic, sample, r, j, work, error_n, bias_n):
     _position_n(mechanization, p, truth_n, geodetic, sample, work)
     for i in range(3):
@@ -85,9 +92,7 @@ def _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product)
     (``wgs84``: the NED position error through the radii at the estimate)."""
     _rotation(dx[6], dx[7], dx[8], rotation)
     _matmul(rotation, C, product)
-    for i in range(3):
-        for m in range(3):
-            C[i, m] = product[i, m]
+    _copy(product, C)
     for i in range(3):
         v[i] -= dx[3 + i]
     if mechanization == WGS84:
@@ -125,10 +130,9 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
     """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
     held (the Gauss-Markov estimates decaying), recording the output samples inside."""
     mechanization, delta_theta_b, delta_v_b, h, ratio, truth_n, geodetic, decay_mid, decay_end, has_gm = flight
-    C_next, step = np.empty((3, 3)), np.empty((3, 3))
+    C_next, step, SC, SSC, C_frame = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     e_theta, e_v, theta, dv = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     sigma, du, v_n, v_next, u = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    gravity_step = G0_MPS2 * h  # NED gravity (0, 0, g0) over one step, m/s
     if mechanization == KINEMATIC:
         for i in range(3):
             v_n[i] = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
@@ -157,52 +161,13 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
                 accel = accel + gm[1, i] * decay_mid[1, k - start]
             sigma[i] = sigma[i] - gyro * h
             du[i] = du[i] - accel * h
-        if mechanization == KINEMATIC:  # _strapdown.kinematic
-            _rotation(sigma[0], sigma[1], sigma[2], step)
-            _matmul(C, step, C_next)
-            for i in range(3):
-                for m in range(3):
-                    C[i, m] = C_next[i, m]
-            for i in range(3):
-                v[i] += du[i]
-            for i in range(3):
-                v_step = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
-                p[i] += 0.5 * h * (v_n[i] + v_step)
-                v_n[i] = v_step
-        elif mechanization == LOCAL_LEVEL:  # _strapdown.local_level
-            _rotation(0.5 * sigma[0], 0.5 * sigma[1], 0.5 * sigma[2], step)
-            _matmul(C, step, C_next)  # C_mid
-            for i in range(3):
-                v_next[i] = v[i] + (C_next[i, 0] * du[0] + C_next[i, 1] * du[1] + C_next[i, 2] * du[2])
-            v_next[2] += gravity_step
-            for i in range(3):
-                p[i] += 0.5 * h * (v[i] + v_next[i])
-                v[i] = v_next[i]
-            _rotation(sigma[0], sigma[1], sigma[2], step)
-            _matmul(C, step, C_next)
-            for i in range(3):
-                for m in range(3):
-                    C[i, m] = C_next[i, m]
-        else:  # _strapdown.wgs84
-            zn, ze, zd, drift_n, drift_e, drift_d, north_scale, east_scale = earth.strapdown_step_terms(
-                p[0], p[2], v[0], v[1], v[2], h)
-            for i in range(3):
-                u[i] = C[i, 0] * du[0] + C[i, 1] * du[1] + C[i, 2] * du[2]
-            v_next[0] = v[0] + u[0] - 0.5 * (ze * u[2] - zd * u[1]) + drift_n
-            v_next[1] = v[1] + u[1] - 0.5 * (zd * u[0] - zn * u[2]) + drift_e
-            v_next[2] = v[2] + u[2] - 0.5 * (zn * u[1] - ze * u[0]) + drift_d
-            p[0] += 0.5 * h * (v[0] + v_next[0]) * north_scale
-            p[1] += 0.5 * h * (v[1] + v_next[1]) * east_scale
-            p[2] -= 0.5 * h * (v[2] + v_next[2])
-            for i in range(3):
-                v[i] = v_next[i]
-            _cross_columns(zn, ze, zd, C, C_next)  # SC
-            _cross_columns(zn, ze, zd, C_next, step)  # SSC
-            for i in range(3):
-                for m in range(3):
-                    C_next[i, m] = C[i, m] - C_next[i, m] + 0.5 * step[i, m]  # C_frame
-            _rotation(sigma[0], sigma[1], sigma[2], step)
-            _matmul(C_next, step, C)
+        if mechanization == KINEMATIC:
+            kinematic_step(C, C_next, step, v, v_n, p, sigma, du, h)
+        elif mechanization == LOCAL_LEVEL:
+            local_level_step(C, C_next, step, v, v_next, p, sigma, du, h)
+        else:
+            wgs84_step(C, C_next, step, SC, SSC, C_frame, v, v_next, u, p, sigma, du, h)
+        _copy(C_next, C)  # C is the run's state array: no swap
         if (k + 1) % ratio == 0 and k + 1 < stop:
             _record(mechanization, p, bias, truth_n, geodetic, k + 1, r, (k + 1) // ratio, work, error_n, bias_n)
 
