@@ -1,7 +1,7 @@
 """Batched Monte Carlo runs of one scenario.
 
 Runs are processed in chunks whose size bounds memory (the IMU errors are drawn per
-IMU sample; the flat-earth INS keeps only output samples, the wgs84 INS and the ESKF
+IMU sample; the flat-earth INS and the ESKF keep only output samples, the wgs84 INS
 attitude matrices per IMU sample); inside a chunk everything is vectorized over runs.
 """
 
@@ -18,11 +18,10 @@ from navtrade.config import Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
 from navtrade.fusion import models
 from navtrade.sensors import imu as imu_model
 
-# runs per chunk x IMU samples: ~6 MB per (runs, samples, 3) array (the free INS's draws,
-# the fusion passes; docs/performance.md, memory). The ESKF's Python work per update is
-# shared by a chunk's runs, so it takes larger chunks (~24 MB per such array).
+# runs per chunk x IMU samples: ~6 MB per (runs, samples, 3) array (the IMU draws, the
+# fusion passes, the ESKF's compiled loop; docs/performance.md, memory). A run's cost does
+# not shrink in larger chunks (the ESKF's neither: its loop is compiled), its memory grows.
 _IMU_SAMPLES_PER_CHUNK = 250_000
-_ESKF_IMU_SAMPLES_PER_CHUNK = 1_000_000
 Progress = Callable[[int], None]
 
 
@@ -34,8 +33,7 @@ def truth_of(scenario: Scenario) -> trajectory.Truth:
 
 def chunk_size(scenario: Scenario) -> int:
     samples = round(scenario.trajectory.duration_s * scenario.imu.rate_hz)
-    per_chunk = _ESKF_IMU_SAMPLES_PER_CHUNK if scenario.fusion.model == "eskf" else _IMU_SAMPLES_PER_CHUNK
-    return int(np.clip(per_chunk // max(samples, 1), 1, 256))
+    return int(np.clip(_IMU_SAMPLES_PER_CHUNK // max(samples, 1), 1, 256))
 
 
 def run_chunks(runs: int, size: int, start: int = 0) -> Iterator[np.ndarray]:

@@ -126,13 +126,15 @@ def _gain(K, y, n, dx):
 
 
 @njit(cache=True)
-def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, work):
+def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, vectors, matrices):
     """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
-    held (the Gauss-Markov estimates decaying), recording the output samples inside."""
+    held (the Gauss-Markov estimates decaying), recording the output samples inside;
+    ``vectors`` (10, 3) and ``matrices`` (5, 3, 3) are scratch (allocated once per run:
+    a thousand segments' allocations cost more than their arithmetic)."""
     mechanization, delta_theta_b, delta_v_b, h, ratio, truth_n, geodetic, decay_mid, decay_end, has_gm = flight
-    C_next, step, SC, SSC, C_frame = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
-    e_theta, e_v, theta, dv = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    sigma, du, v_n, v_next, u = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    C_next, step, SC, SSC, C_frame = matrices[0], matrices[1], matrices[2], matrices[3], matrices[4]
+    e_theta, e_v, theta, dv, sigma = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4]
+    du, v_n, v_next, u, work = vectors[5], vectors[6], vectors[7], vectors[8], vectors[9]
     if mechanization == KINEMATIC:
         for i in range(3):
             v_n[i] = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
@@ -181,7 +183,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
     error_n, bias_n = records
     for r in prange(C_all.shape[0]):
         C, v, p, bias, gm, vo = C_all[r], v_all[r], p_all[r], bias_all[r], gm_all[r], vo_all[r]
-        rotation, product = np.empty((3, 3)), np.empty((3, 3))
+        rotation, product, vectors, matrices = np.empty((3, 3)), np.empty((3, 3)), np.empty((10, 3)), np.empty((5, 3, 3))
         work, dx, y3, y2 = np.empty(3), np.empty(n_states), np.empty(3), np.empty(2)
         if begin == 0 and not resume:
             _record(mechanization, p, bias, truth_n, geodetic, 0, r, 0, work, error_n, bias_n)
@@ -190,7 +192,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
             if not (resume and e == begin):
                 start = ends[e - 1] if e > 0 else 0
                 _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm_all[r], previous_all[r],
-                           error_n, bias_n, work)
+                           error_n, bias_n, vectors, matrices)
                 for i in range(2):  # the VO error follows its drift estimate
                     vo[0, i] = vo[0, i] + vo[1, i] * ((stop - start) * h)
                 if has_gm:
