@@ -172,6 +172,29 @@ def test_sm_gate_rejects_outliers():
     assert navtrade.evaluate(gated)["mean_error_m"] < 0.5 * navtrade.evaluate(scenario)["mean_error_m"]
 
 
+@pytest.mark.parametrize("mechanization", MECHANIZATIONS)
+def test_fixes_in_the_loop_equal_the_same_fixes_drawn(mechanization):
+    # the loop stops before each fix and resumes after Python supplied it: handing it the
+    # statistical model's own fixes must give the uninterrupted run bit for bit (gate included)
+    scenario = short_flight(duration_3_s=20.0, **{
+        "ins.mechanization": mechanization, "sm.interval_s": 10.0, "sm.outlier_probability": 0.3,
+        "sm.outlier_error_m": 500.0, "fusion.sm_gate_sigma": 4.0})
+    truth, runs = mc.truth_of(scenario), np.arange(3)
+    drawn = eskf._Errors.draw(scenario, truth, runs).sm_m
+    seen = []
+
+    def sm_fixes(fix, sample, predicted_n, C_nb, prior_cov_m2):
+        seen.append((predicted_n.shape, C_nb.shape, prior_cov_m2.shape))
+        return truth.position_n[sample * truth.step_ratio, :2] + drawn[:, fix]
+
+    plain = run_eskf(scenario, runs, record_biases=True)
+    looped = eskf.run(scenario, truth, runs, record_biases=True, sm_fixes=sm_fixes)
+    assert seen == [((3, 3), (3, 3, 3), (2, 2))] * drawn.shape[1]
+    assert not plain.sm_accepted.all()  # the gate acted
+    for field in ("position_error_n", "gyro_bias_rps", "accel_bias_mps2", "vo_drift_mps", "sm_accepted"):
+        assert np.array_equal(getattr(plain, field), getattr(looped, field))
+
+
 def test_evaluate_dispatches_to_eskf():
     scenario = short_flight(**{"montecarlo.runs": 3})
     metrics = navtrade.evaluate(scenario)

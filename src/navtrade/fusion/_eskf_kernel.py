@@ -125,7 +125,7 @@ def _gain(K, y, n, dx):
         dx[i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, vectors, matrices):
     """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
     held (the Gauss-Markov estimates decaying), recording the output samples inside;
@@ -182,7 +182,10 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
     ends, vo_epoch, sm_fix, K_vo, K_sm, limit, z_vo, z_sm, accepted, n_states = plan
     error_n, bias_n = records
     for r in prange(C_all.shape[0]):
-        C, v, p, bias, gm, vo = C_all[r], v_all[r], p_all[r], bias_all[r], gm_all[r], vo_all[r]
+        # the run's own copies (as the free INS's loops): stores through views of the batch's
+        # arrays keep LLVM from holding the state in registers (2x slower)
+        C, v, p, bias, gm, vo = C_all[r].copy(), v_all[r].copy(), p_all[r].copy(), bias_all[r].copy(), gm_all[r].copy(), vo_all[r].copy()
+        imu_gm, previous = imu_gm_all[r].copy(), previous_all[r].copy()
         rotation, product, vectors, matrices = np.empty((3, 3)), np.empty((3, 3)), np.empty((10, 3)), np.empty((5, 3, 3))
         work, dx, y3, y2 = np.empty(3), np.empty(n_states), np.empty(3), np.empty(2)
         if begin == 0 and not resume:
@@ -191,7 +194,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
             stop = ends[e]
             if not (resume and e == begin):
                 start = ends[e - 1] if e > 0 else 0
-                _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm_all[r], previous_all[r],
+                _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous,
                            error_n, bias_n, vectors, matrices)
                 for i in range(2):  # the VO error follows its drift estimate
                     vo[0, i] = vo[0, i] + vo[1, i] * ((stop - start) * h)
@@ -221,6 +224,14 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
                     _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product)
             if stop % ratio == 0:
                 _record(mechanization, p, bias, truth_n, geodetic, stop, r, stop // ratio, work, error_n, bias_n)
+        C_all[r, :, :] = C
+        v_all[r, :] = v
+        p_all[r, :] = p
+        bias_all[r, :, :] = bias
+        gm_all[r, :, :] = gm
+        vo_all[r, :, :] = vo
+        imu_gm_all[r, :, :] = imu_gm
+        previous_all[r, :, :] = previous
 
 
 @njit(cache=True)
