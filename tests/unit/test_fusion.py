@@ -5,10 +5,91 @@ import pytest
 
 from navtrade.experiments import montecarlo as mc
 from navtrade.fusion import kalman
-from navtrade.fusion.linear import AxisFilter, estimate, gain_sequence
+from navtrade.fusion.linear import AxisFilter, filtered, gain_sequence
 from navtrade.fusion.models import mems_sm_filter, sm_stage_filter, vo_filter
 
 EXPM_RTOL = 1e-10  # relative (Phi entries are O(1)): scipy expm is accurate to ~1e-15
+# the compiled recursions against their numpy formulation: a few hundred epochs of O(1e-16)
+# roundings each (numpy's matmul may fuse multiply-adds where the loops do not)
+KERNEL_RTOL = 1e-12
+
+
+def _continuous(spec):
+    """F (the shift) and Qc of an AxisFilter's chain of integrators."""
+    F = np.diag(np.ones(spec.order - 1), 1)
+    Qc = np.zeros((spec.order, spec.order))
+    Qc[-1, -1] = spec.q
+    return F, Qc
+
+
+def _numpy_gains(spec, step_s, stride, epochs):
+    """The gain recursion in numpy (kalman.predict / correct): the kernel's oracle."""
+    Phi, Qd = kalman.van_loan(*_continuous(spec), stride * step_s)
+    H, R, P = np.eye(1, spec.order), np.array([[spec.r_m2]]), np.diag(spec.p0).astype(float)
+    rows = []
+    for _ in range(epochs):
+        P = kalman.predict(P, Phi, Qd)
+        K, P_post, S = kalman.correct(P, H, R)
+        rows.append((K[:, 0], S[0, 0], P, P_post))
+        P = P_post
+    return [np.array(column) for column in zip(*rows)]
+
+
+def _numpy_filtered(seq, errors, observations, first_sample=None, gate_sigma=None, observe=None):
+    """``errors - estimate`` one epoch at a time in numpy: the kernel's oracle."""
+    runs, samples, axes = errors.shape
+    stride = len(seq.extrapolation)
+    start = np.full(runs, stride) if first_sample is None else first_sample
+    x = np.zeros((runs, axes, seq.Phi.shape[0]))
+    out = errors.copy()
+    for j in range(observations.shape[1]):
+        x = x @ seq.Phi.T
+        z = observations[:, j] if observe is None else observations[:, j] - observe(j, observations[:, j] - x[..., 0])
+        innovation = z - x[..., 0]
+        used = np.isfinite(innovation)
+        if gate_sigma is not None:
+            used &= np.abs(innovation) <= gate_sigma * np.sqrt(seq.innovation_var[j])
+        x = x + np.where(used, innovation, 0.0)[..., None] * seq.gains[j]
+        for r in range(runs):
+            span = np.arange(start[r] + j * stride, min(start[r] + (j + 1) * stride, samples))
+            out[r, span] -= np.einsum("ik,ak->ia", seq.extrapolation[: len(span)], x[r])
+    return out
+
+
+@pytest.mark.parametrize("spec", [AxisFilter(2, 0.5, 4.0, (9.0, 1.0)), AxisFilter(1, 3.0, 200.0, (100.0,))],
+                         ids=["order2", "order1"])
+def test_compiled_gains_match_the_numpy_recursion(spec):
+    seq = gain_sequence(spec, 0.1, 17, 300)
+    Phi, Qd = spec.discrete(1.7)
+    np.testing.assert_allclose(Phi, kalman.van_loan(*_continuous(spec), 1.7)[0], rtol=EXPM_RTOL, atol=EXPM_RTOL)
+    np.testing.assert_allclose(Qd, kalman.van_loan(*_continuous(spec), 1.7)[1], rtol=EXPM_RTOL)
+    for compiled, oracle in zip((seq.gains, seq.innovation_var, seq.P_prior, seq.P_post), _numpy_gains(spec, 0.1, 17, 300)):
+        np.testing.assert_allclose(compiled, oracle, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(oracle).max())
+
+
+@pytest.mark.parametrize("case", ["aligned", "per-run first epochs", "gate", "observe"])
+@pytest.mark.parametrize("spec", [AxisFilter(2, 0.5, 4.0, (9.0, 1.0)), AxisFilter(1, 3.0, 200.0, (100.0,))],
+                         ids=["order2", "order1"])
+def test_compiled_filter_matches_the_numpy_recursion(spec, case):
+    rng = np.random.default_rng(5)
+    runs, stride, epochs = 6, 17, 40
+    samples = epochs * stride + 1  # the last span ends inside the flight; later first epochs past it
+    seq = gain_sequence(spec, 0.1, stride, epochs)
+    errors = np.cumsum(rng.normal(size=(runs, samples, 3)), axis=1)
+    first = rng.integers(1, stride + 1, size=runs) if case == "per-run first epochs" else None
+    at = (np.full(runs, stride) if first is None else first)[:, None] + stride * np.arange(epochs)
+    observations = np.take_along_axis(errors, np.minimum(at, samples - 1)[..., None] * np.ones((1, 1, 3), int), axis=1)
+    observations = observations - 3.0 * rng.normal(size=observations.shape)
+    gate = 1.0 if case == "gate" else None
+    observe = None
+    if case == "observe":  # fixes that depend on the prediction; NaN: no fix at some epochs
+        def observe(j, predicted):
+            return np.where(np.abs(predicted) < 4.0, 0.1 * predicted, np.nan)
+    expected = _numpy_filtered(seq, errors, observations, first, gate, observe)
+    out = filtered(seq, errors, observations, gate, first, observe)
+    np.testing.assert_allclose(out, expected, rtol=0, atol=KERNEL_RTOL * np.abs(errors).max())
+    if case == "gate":
+        assert (np.abs(out - errors) < 1e-9).any() and (np.abs(out - errors) > 1e-3).any()  # some rejected, some not
 
 
 def _assert_spd(P):
@@ -42,8 +123,7 @@ def test_normalized_errors_match_the_filter_covariance():
     spec = AxisFilter(2, q=0.5, r_m2=4.0, p0=(9.0, 1.0))
     stride, epochs, runs = 10, 60, 4000
     seq = gain_sequence(spec, 0.1, stride, epochs)
-    F, Qc = spec.continuous()
-    Phi, Qd = kalman.van_loan(F, Qc, stride * 0.1)
+    Phi, Qd = kalman.van_loan(*_continuous(spec), stride * 0.1)
     rng = np.random.default_rng(11)
     x = rng.multivariate_normal([0, 0], np.diag(spec.p0), size=runs)
     truth = np.empty((runs, epochs))
@@ -51,7 +131,8 @@ def test_normalized_errors_match_the_filter_covariance():
         x = x @ Phi.T + rng.multivariate_normal([0, 0], Qd, size=runs)
         truth[:, j] = x[:, 0]
     z = truth + rng.normal(0, 2.0, size=truth.shape)
-    est = estimate(seq, z[:, None, :], (epochs + 1) * stride, stride)[:, 0, stride::stride][:, :epochs]
+    samples = (epochs + 1) * stride
+    est = -filtered(seq, np.zeros((runs, samples, 1)), z[..., None])[:, stride::stride, 0][:, :epochs]
     nees = (truth - est) ** 2 / seq.P_post[:, 0, 0]
     # mean of `runs` chi2(1) has sd sqrt(2 / runs) = 0.022; 5 sd per epoch
     assert np.all(np.abs(nees.mean(axis=0) - 1.0) < 5 * np.sqrt(2 / runs))

@@ -8,6 +8,9 @@ it is to ``OTHER_BUILD_RTOL``. So are the metrics of a mechanization whose INS i
 compiled loop (``navtrade._strapdown``, issue 13): it sums in another order than the
 numpy code the baseline was recorded with (running sums instead of cumsum, its own
 quaternion-to-matrix rounding), which moves them by ~1e-12 relative; issue 13 allows 1e-9.
+The same holds for the models with a fixed-gain filter (``mems+sm``, ``vn+mems+sm``): their
+gain and state recursions are compiled loops (``navtrade.fusion._linear_kernel``, the
+discretization in closed form instead of scipy's expm), ~1e-15 relative from the numpy code.
 """
 
 import importlib.util
@@ -24,6 +27,7 @@ _spec.loader.exec_module(record)
 
 OTHER_BUILD_RTOL = 1e-9
 """Relative; a few thousand roundings of 1e-16 each, far below any change of the model."""
+_COMPILED_FILTERS = ("mems+sm", "vn+mems+sm")
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +54,9 @@ def test_preset_metrics_are_bit_identical_to_the_baseline(baseline, same_build, 
     import navtrade
     from navtrade.mechanization import MECHANIZATIONS
 
-    # the INS of a compiled mechanization (free, in the filters, in lincov's moments)
-    exact = same_build and MECHANIZATIONS[scenario.ins.mechanization].kernel is None
+    # the INS of a compiled mechanization (free, in the filters, in lincov's moments), or a compiled filter
+    exact = (same_build and MECHANIZATIONS[scenario.ins.mechanization].kernel is None
+             and scenario.fusion.model not in _COMPILED_FILTERS)
     assert _matches(navtrade.evaluate(scenario), baseline[f"{name}/mc"], exact)
     if f"{name}/lincov" in baseline:
         from navtrade.analysis import lincov

@@ -5,7 +5,9 @@ position observations ``z = error - fix_error`` at uniformly spaced epochs. Thei
 gains depend only on the model, the epoch spacing and R, never on the data, so
 they are computed once and applied to every run and axis at once; between epochs
 the estimate is propagated by the model's transition (open loop: the navigation
-output is ``position - estimated error``).
+output is ``position - estimated error``). Both recursions, over epochs, are compiled
+loops (:mod:`navtrade.fusion._linear_kernel`): the filter writes ``errors - estimate``
+at every output sample in one pass over the errors, parallel over runs.
 """
 
 import math
@@ -15,12 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from navtrade._cache import cached
-from navtrade.fusion import kalman
 
 
 @dataclass(frozen=True)
 class AxisFilter:
-    """A position-observed filter on one axis.
+    """A position-observed filter on one axis: a chain of ``order`` integrators driven by
+    white noise on the last state (``dx/dt = F x + w``, F the shift matrix, ``E[w w'] =
+    q e_n e_n' delta(t)``).
 
     Attributes
     ----------
@@ -36,11 +39,24 @@ class AxisFilter:
     r_m2: float
     p0: tuple[float, ...]
 
-    def continuous(self) -> tuple[np.ndarray, np.ndarray]:
-        F = np.diag(np.ones(self.order - 1), 1)
-        Qc = np.zeros((self.order, self.order))
-        Qc[-1, -1] = self.q
-        return F, Qc
+    def discrete(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Transition Phi and process noise covariance Qd over ``dt_s``, (n, n) each.
+
+        F is nilpotent, so ``Phi = sum_k F^k t^k / k!`` and ``Qd = q int_0^t Phi(s) e_n
+        e_n' Phi(s)' ds`` are finite sums: ``Phi[i, j] = t^(j-i) / (j-i)!`` (j >= i) and
+        ``Qd[i, j] = q t^(2n-1-i-j) / ((n-1-i)! (n-1-j)! (2n-1-i-j))`` (Van Loan's
+        exponential in closed form).
+        """
+        n = self.order
+        Phi = np.zeros((n, n))
+        Qd = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                if j >= i:
+                    Phi[i, j] = dt_s ** (j - i) / math.factorial(j - i)
+                power = 2 * n - 1 - i - j
+                Qd[i, j] = self.q * dt_s**power / (math.factorial(n - 1 - i) * math.factorial(n - 1 - j) * power)
+        return Phi, Qd
 
 
 @dataclass(frozen=True)
@@ -68,85 +84,68 @@ class GainSequence:
 @cached(max_bytes=256 * 2**20)
 def gain_sequence(spec: AxisFilter, step_s: float, stride: int, epochs: int) -> GainSequence:
     """Gains of ``spec`` for ``epochs`` observations ``stride * step_s`` apart (first at one stride)."""
-    F, Qc = spec.continuous()
-    Phi, Qd = kalman.van_loan(F, Qc, stride * step_s)
-    H = np.zeros((1, spec.order))
-    H[0, 0] = 1.0
-    R = np.array([[spec.r_m2]])
-    P = np.diag(spec.p0).astype(float)
-    n = spec.order
-    gains = np.empty((epochs, n))
-    svar = np.empty(epochs)
-    P_prior = np.empty((epochs, n, n))
-    P_post = np.empty((epochs, n, n))
-    for j in range(epochs):
-        P = kalman.predict(P, Phi, Qd)
-        P_prior[j] = P
-        K, P, S = kalman.correct(P, H, R)
-        gains[j], svar[j], P_post[j] = K[:, 0], S[0, 0], P
-    # F is nilpotent (a shift), so Phi(t) = sum_k F^k t^k / k! exactly; keep its first row
+    from navtrade.fusion import _linear_kernel  # numba loads on the first filter, not at import
+
+    Phi, Qd = spec.discrete(stride * step_s)
+    gains, svar, P_prior, P_post = _linear_kernel.gains(Phi, Qd, float(spec.r_m2), np.diag(spec.p0).astype(float),
+                                                        int(epochs))
+    # the first row of Phi(i * step_s) (see AxisFilter.discrete)
     offsets_s = np.arange(stride) * step_s
-    extrapolation = np.stack([offsets_s**k / math.factorial(k) for k in range(n)], axis=1)
+    extrapolation = np.stack([offsets_s**k / math.factorial(k) for k in range(spec.order)], axis=1)
     return GainSequence(Phi, gains, svar, P_prior, P_post, extrapolation)
 
 
-def estimate(
+def filtered(
     seq: GainSequence,
+    errors: np.ndarray,
     observations: np.ndarray,
-    samples: int,
-    stride: int,
     gate_sigma: float | None = None,
     first_sample: np.ndarray | None = None,
     observe: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Estimated error at every output sample from observations at epochs ``stride, 2 stride, ...``.
+    """``errors - estimate``: the errors less the filter's estimate of them at every output
+    sample, from observations at epochs ``stride, 2 stride, ...`` (stride = ``len(seq.extrapolation)``).
 
     Parameters
     ----------
-    observations : ndarray, shape (runs, axes, epochs), m.
-    samples : number of output samples (epoch j at sample ``(j + 1) * stride``).
+    errors : ndarray, shape (runs, samples, axes), m: the errors the filter estimates.
+    observations : ndarray, shape (runs, epochs, axes), m: the observed error at each epoch;
+        a non-finite one (no fix) is not used.
     gate_sigma : reject an observation whose innovation exceeds this many sigma.
     first_sample : ndarray, shape (runs,), optional: each run's first epoch sample
         (epoch j at ``first_sample + j * stride``); the gains stay shared, as if every
         filter had started one stride before its first epoch.
     observe : optional, for fixes that depend on the estimate so far (SM in the loop):
-        ``observe(j, predicted)`` gets the predicted output error ``observations[:, :, j]
+        ``observe(j, predicted)`` gets the predicted output error ``observations[:, j]
         - x_position`` (runs, axes) and returns the fix errors (runs, axes), NaN where no
-        fix is used; the observation is then ``observations[:, :, j]`` minus them.
+        fix is used; the observation is then ``observations[:, j]`` minus them.
+    out : ndarray, shape (runs, samples, axes), optional: where to write the result (may be
+        a view, e.g. the horizontal axes of a (runs, samples, 3) array).
 
     Returns
     -------
-    ndarray, shape (runs, axes, samples), m: the position component of the estimate
-    (zero before the first epoch).
+    ndarray, shape (runs, samples, axes), m: ``errors`` where there is no estimate yet
+    (before each run's first epoch), ``errors`` minus the position component of the
+    estimate from then on.
     """
-    runs, axes, epochs = observations.shape
-    n = seq.Phi.shape[0]
-    x = np.zeros((runs, axes, n))
-    posterior = np.empty((runs, axes, epochs, n))
-    for j in range(epochs):  # recursion over epochs; runs and axes are vectorized
-        # x = Phi x
-        x = x @ seq.Phi.T
-        # x = x + K (z - H x)
-        if observe is None:
-            innovation = observations[:, :, j] - x[..., 0]
-        else:  # z = e - e_fix, the fix from the predicted solution e - x; no fix: no update
-            innovation = observations[:, :, j] - observe(j, observations[:, :, j] - x[..., 0]) - x[..., 0]
-            innovation = np.where(np.isfinite(innovation), innovation, 0.0)
-        if gate_sigma is not None:
-            innovation = np.where(np.abs(innovation) <= gate_sigma * np.sqrt(seq.innovation_var[j]), innovation, 0.0)
-        x = x + innovation[..., None] * seq.gains[j]
-        posterior[:, :, j] = x
-    # position i samples after an epoch: sum_k extrapolation[i, k] x_k, written in place
-    length = epochs * stride
-    out = np.empty((runs, axes, max(samples, stride + length)))
-    out[:, :, :stride] = 0.0
-    span = out[:, :, stride : stride + length].reshape(runs, axes, epochs, stride)
-    np.multiply(posterior[..., None, 0], seq.extrapolation[:, 0], out=span)
-    for k in range(1, n):
-        span += posterior[..., None, k] * seq.extrapolation[:, k]
-    if first_sample is None:
-        return out[:, :, :samples]
-    shifted = np.zeros((runs, axes, int(first_sample.max()) + length))
-    where = np.broadcast_to((first_sample[:, None] + np.arange(length))[:, None, :], (runs, axes, length))
-    np.put_along_axis(shifted, where, out[:, :, stride : stride + length], axis=2)
-    return shifted[:, :, :samples]  # the earliest run's epochs reach past the flight
+    from navtrade.fusion import _linear_kernel
+
+    runs, samples, axes = errors.shape
+    epochs = observations.shape[1]
+    stride = len(seq.extrapolation)
+    start = np.full(runs, stride) if first_sample is None else np.asarray(first_sample, dtype=np.int64)
+    if runs and int(start.min()) + epochs * stride < samples:
+        raise ValueError(f"{epochs} epochs every {stride} samples end before the {samples} output samples")
+    out = np.empty_like(errors) if out is None else out
+    limit_m = np.full(epochs, np.inf) if gate_sigma is None else gate_sigma * np.sqrt(seq.innovation_var)
+    x = np.zeros((runs, axes, seq.Phi.shape[0]))
+    args = start, seq.Phi, seq.gains, limit_m, seq.extrapolation, errors, out
+    if observe is None:
+        _linear_kernel.filter_epochs(x, observations, *args, 0, epochs)
+        return out
+    z = np.empty_like(observations)
+    for j in range(epochs):  # the fix of epoch j needs the prediction from epochs before it
+        z[:, j] = observations[:, j] - observe(j, observations[:, j] - x[..., 0])
+        _linear_kernel.filter_epochs(x, z, *args, j, j + 1)
+    return out

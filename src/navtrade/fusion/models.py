@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navtrade.config import LINEAR_MODELS, Baro, Fusion, Scenario, SceneMatching, VisualOdometry
-from navtrade.fusion.linear import AxisFilter, estimate, gain_sequence
+from navtrade.fusion.linear import AxisFilter, filtered, gain_sequence
 from navtrade.sensors import scene_matching, visual_odometry
 
 _VARIANCE_FLOOR_M2 = 1e-12  # keeps S > 0 for error-free fixes
@@ -93,28 +93,29 @@ def apply_filter(
     gate_sigma: float | None = None,
     observe: SmObserver | None = None,
     vertical_m: np.ndarray | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """``errors - estimate`` for errors (runs, samples, axes), fix errors (runs, epochs, axes), m,
-    or fixes from ``observe`` given the vertical errors at the epochs ``vertical_m`` (runs, epochs)."""
-    samples = errors.shape[1]
+    or fixes from ``observe`` given the vertical errors at the epochs ``vertical_m`` (runs, epochs);
+    written to ``out`` (runs, samples, axes) when given (a view of a larger array may be)."""
+    out = np.empty_like(errors) if out is None else out
     count = epochs.indices.shape[-1]
     if count == 0:
-        return errors.copy()
+        out[...] = errors
+        return out
     seq = gain_sequence(spec, step_s, epochs.stride, count)
     if epochs.first is None:
         at_epochs = errors[:, epochs.indices]
     else:  # per-run epochs; those past the flight only touch samples past it
         at_epochs = np.take_along_axis(errors, np.maximum(epochs.indices, 0)[..., None], axis=1)
     if observe is None:
-        z = np.moveaxis(at_epochs - fix_errors, 1, 2)
-        est = estimate(seq, z, samples, epochs.stride, gate_sigma, epochs.first)
-    else:
-        def step(j: int, predicted: np.ndarray) -> np.ndarray:
-            predicted_n = np.concatenate([predicted, vertical_m[:, j, None]], axis=1)
-            return observe(j, predicted_n, seq.P_prior[j, 0, 0], seq.innovation_var[j])
+        return filtered(seq, errors, at_epochs - fix_errors, gate_sigma, epochs.first, out=out)
 
-        est = estimate(seq, np.moveaxis(at_epochs, 1, 2), samples, epochs.stride, observe=step)
-    return errors - np.moveaxis(est, 1, 2)
+    def step(j: int, predicted: np.ndarray) -> np.ndarray:
+        predicted_n = np.concatenate([predicted, vertical_m[:, j, None]], axis=1)
+        return observe(j, predicted_n, seq.P_prior[j, 0, 0], seq.innovation_var[j])
+
+    return filtered(seq, errors, at_epochs, observe=step, out=out)
 
 
 @dataclass(frozen=True)
@@ -164,8 +165,8 @@ def vo_stage(
     vo_err = visual_odometry.vo_errors(stage.vo, len(vo.indices), seed, runs, d)[:, 1:]
     baro_err = visual_odometry.baro_errors(stage.baro, len(vo.indices), seed, runs)[:, 1:, None]
     stage1 = np.empty_like(ins_errors_n)
-    stage1[..., :2] = apply_filter(stage.horizontal, stage.step_s, vo, ins_errors_n[..., :2], vo_err)
-    stage1[..., 2:] = apply_filter(stage.vertical, stage.step_s, vo, ins_errors_n[..., 2:], baro_err)
+    apply_filter(stage.horizontal, stage.step_s, vo, ins_errors_n[..., :2], vo_err, out=stage1[..., :2])
+    apply_filter(stage.vertical, stage.step_s, vo, ins_errors_n[..., 2:], baro_err, out=stage1[..., 2:])
     return stage1
 
 
@@ -210,11 +211,12 @@ def fuse(
         prior, spec = vo_stage_n, sm_stage_filter(scenario.sm, scenario.fusion)
     else:
         raise ValueError(f"fusion.model = {model!r}: the linear models are {', '.join(LINEAR_MODELS)}")
-    out = prior.copy()
+    out = np.empty_like(prior)
+    out[..., 2] = prior[..., 2]  # the SM filter is horizontal
     if sm_observe is None:
         fixes = scene_matching.sm_errors(scenario.sm, sm.indices, samples, seed, runs)
-        out[..., :2] = apply_filter(spec, step, sm, prior[..., :2], fixes, scenario.fusion.sm_gate_sigma)
+        apply_filter(spec, step, sm, prior[..., :2], fixes, scenario.fusion.sm_gate_sigma, out=out[..., :2])
     else:
-        out[..., :2] = apply_filter(spec, step, sm, prior[..., :2], None, observe=sm_observe,
-                                    vertical_m=prior[:, sm.indices, 2])
+        apply_filter(spec, step, sm, prior[..., :2], None, observe=sm_observe, vertical_m=prior[:, sm.indices, 2],
+                     out=out[..., :2])
     return out
