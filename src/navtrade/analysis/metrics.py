@@ -31,18 +31,14 @@ class RunStats:
 
     @classmethod
     def from_errors(cls, errors_n: np.ndarray) -> "RunStats":
-        """From position errors of shape (runs, samples, >=2), m."""
-        x, y = errors_n[..., 0], errors_n[..., 1]
-        square = x * x + y * y
-        norm = np.sqrt(square)
-        return cls(
-            mean_norm=norm.mean(axis=1),
-            mean_abs_x=np.abs(x).mean(axis=1),
-            mean_abs_y=np.abs(y).mean(axis=1),
-            mean_sq=square.mean(axis=1),
-            max_norm=norm.max(axis=1),
-            final_norm=norm[:, -1].copy(),  # a view would keep all of (runs, samples) alive
-        )
+        """From position errors of shape (runs, samples, >=2), m (one compiled pass,
+        :mod:`navtrade.analysis._metrics_kernel`)."""
+        from navtrade.analysis import _metrics_kernel  # numba loads on first use, not at import
+
+        if errors_n.shape[1] == 0:
+            raise ValueError("errors_n has no samples: the statistics need at least one")
+        stats = _metrics_kernel.run_stats(errors_n)
+        return cls(*(np.ascontiguousarray(column) for column in stats.T))
 
     @classmethod
     def concat(cls, parts: list["RunStats"]) -> "RunStats":

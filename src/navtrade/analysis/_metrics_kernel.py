@@ -1,0 +1,98 @@
+"""Compiled per-run statistics of :class:`navtrade.analysis.metrics.RunStats` (numba, cached on disk).
+
+One pass over each run's errors instead of a numpy pass per statistic. The means sum
+in numpy's pairwise order (``pairwise_sum`` of its add reduction: blocks of up to 128
+values in 8 interleaved partial sums, halved above), so the statistics are bit for bit
+those of ``np.mean`` over the time axis. Imported on first use, never by the CLI start-up.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+_BLOCK = 128  # numpy's PW_BLOCKSIZE
+
+
+@njit(cache=True, inline="always")
+def _block_sum(a, lo, n):
+    """numpy's sum of a block of n <= 128 values: 8 interleaved partial sums."""
+    if n < 8:
+        total = 0.0
+        for i in range(lo, lo + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        total += a[lo + i]
+        i += 1
+    return total
+
+
+@njit(cache=True)
+def _pairwise_sum(a):
+    """``a.sum()`` as numpy sums a contiguous float64 array: blocks halved (at a multiple
+    of 8) down to 128 values, ``sum(left) + sum(right)``. An explicit stack instead of
+    recursion: numba's disk cache does not load recursive functions safely."""
+    lo_stack = np.empty(3 * 64, np.int64)
+    n_stack = np.empty(3 * 64, np.int64)
+    split = np.empty(3 * 64, np.bool_)  # the node's halves are already summed (on sums)
+    sums = np.empty(64)
+    top, summed = 1, 0
+    lo_stack[0], n_stack[0], split[0] = 0, len(a), False
+    while top > 0:
+        top -= 1
+        lo, n = lo_stack[top], n_stack[top]
+        if n <= _BLOCK:
+            sums[summed] = _block_sum(a, lo, n)
+            summed += 1
+        elif split[top]:
+            summed -= 1
+            sums[summed - 1] = sums[summed - 1] + sums[summed]
+        else:
+            half = n // 2
+            half -= half % 8
+            lo_stack[top], n_stack[top], split[top] = lo, n, True
+            lo_stack[top + 1], n_stack[top + 1], split[top + 1] = lo + half, n - half, False
+            lo_stack[top + 2], n_stack[top + 2], split[top + 2] = lo, half, False
+            top += 3
+    return sums[0]
+
+
+@njit(cache=True, parallel=True)
+def run_stats(errors_n):
+    """(runs, 6) per-run mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e|
+    of horizontal errors ``errors_n[..., :2]`` (runs, samples, >= 2), m."""
+    runs, samples = errors_n.shape[0], errors_n.shape[1]
+    out = np.empty((runs, 6))
+    for r in prange(runs):
+        norm = np.empty(samples)
+        abs_x = np.empty(samples)
+        abs_y = np.empty(samples)
+        square = np.empty(samples)
+        largest = -np.inf
+        for s in range(samples):
+            x, y = errors_n[r, s, 0], errors_n[r, s, 1]
+            square[s] = x * x + y * y
+            norm[s] = np.sqrt(square[s])
+            abs_x[s], abs_y[s] = abs(x), abs(y)
+            if not norm[s] <= largest:  # NaN propagates, as np.max
+                largest = norm[s] if not np.isnan(largest) else largest
+        out[r, 0] = _pairwise_sum(norm) / samples
+        out[r, 1] = _pairwise_sum(abs_x) / samples
+        out[r, 2] = _pairwise_sum(abs_y) / samples
+        out[r, 3] = _pairwise_sum(square) / samples
+        out[r, 4] = largest
+        out[r, 5] = norm[samples - 1]
+    return out

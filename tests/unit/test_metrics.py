@@ -1,0 +1,34 @@
+"""Per-run statistics: the compiled pass equals numpy's formulation bit for bit."""
+
+import numpy as np
+import pytest
+
+from navtrade.analysis.metrics import RunStats
+
+
+def _numpy_stats(errors_n):
+    """The statistics in numpy (one pass per statistic): the kernel's oracle."""
+    x, y = errors_n[..., 0], errors_n[..., 1]
+    square = x * x + y * y
+    norm = np.sqrt(square)
+    return (norm.mean(axis=1), np.abs(x).mean(axis=1), np.abs(y).mean(axis=1), square.mean(axis=1),
+            norm.max(axis=1), norm[:, -1])
+
+
+# sample counts across numpy's pairwise-summation branches (< 8, <= 128, halved above) and the paper's 10001
+@pytest.mark.parametrize("samples", [1, 7, 8, 129, 1000, 10_001])
+def test_run_stats_equal_numpy_bit_for_bit(samples):
+    rng = np.random.default_rng(samples)
+    errors_n = rng.normal(size=(9, samples, 3)) * 10.0 ** rng.uniform(-2, 4, size=(9, samples, 3))
+    stats = RunStats.from_errors(errors_n)
+    for name, expected in zip(RunStats.__dataclass_fields__, _numpy_stats(errors_n)):
+        # the same pairwise sums in the same order: exact
+        np.testing.assert_array_equal(getattr(stats, name), expected, err_msg=name)
+
+
+def test_a_nan_error_makes_its_run_statistics_nan():
+    errors_n = np.ones((3, 50, 3))
+    errors_n[1, 20, 0] = np.nan
+    stats = RunStats.from_errors(errors_n)
+    assert np.isnan(stats.mean_norm[1]) and np.isnan(stats.max_norm[1])
+    assert np.isfinite(stats.mean_norm[[0, 2]]).all() and stats.max_norm[0] == np.sqrt(2.0)
