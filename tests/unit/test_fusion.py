@@ -35,24 +35,27 @@ def _numpy_gains(spec, step_s, stride, epochs):
     return [np.array(column) for column in zip(*rows)]
 
 
-def _numpy_filtered(seq, errors, observations, first_sample=None, gate_sigma=None, observe=None):
-    """``errors - estimate`` one epoch at a time in numpy: the kernel's oracle."""
-    runs, samples, axes = errors.shape
+def _numpy_filtered(seq, errors, fix_errors, first_sample=None, gate_sigma=None, observe=None):
+    """``errors - estimate`` one epoch at a time in numpy: the kernel's oracle (the axes
+    beyond the fixes' unfiltered)."""
+    runs, samples, _ = errors.shape
+    axes = fix_errors.shape[2]
     stride = len(seq.extrapolation)
     start = np.full(runs, stride) if first_sample is None else first_sample
     x = np.zeros((runs, axes, seq.Phi.shape[0]))
     out = errors.copy()
-    for j in range(observations.shape[1]):
+    for j in range(fix_errors.shape[1]):
+        at = errors[np.arange(runs), np.minimum(start + j * stride, samples - 1), :axes]
         x = x @ seq.Phi.T
-        z = observations[:, j] if observe is None else observations[:, j] - observe(j, observations[:, j] - x[..., 0])
-        innovation = z - x[..., 0]
+        fix = fix_errors[:, j] if observe is None else observe(j, at - x[..., 0])
+        innovation = at - fix - x[..., 0]
         used = np.isfinite(innovation)
         if gate_sigma is not None:
             used &= np.abs(innovation) <= gate_sigma * np.sqrt(seq.innovation_var[j])
         x = x + np.where(used, innovation, 0.0)[..., None] * seq.gains[j]
         for r in range(runs):
             span = np.arange(start[r] + j * stride, min(start[r] + (j + 1) * stride, samples))
-            out[r, span] -= np.einsum("ik,ak->ia", seq.extrapolation[: len(span)], x[r])
+            out[r, span, :axes] -= np.einsum("ik,ak->ia", seq.extrapolation[: len(span)], x[r])
     return out
 
 
@@ -77,17 +80,16 @@ def test_compiled_filter_matches_the_numpy_recursion(spec, case):
     seq = gain_sequence(spec, 0.1, stride, epochs)
     errors = np.cumsum(rng.normal(size=(runs, samples, 3)), axis=1)
     first = rng.integers(1, stride + 1, size=runs) if case == "per-run first epochs" else None
-    at = (np.full(runs, stride) if first is None else first)[:, None] + stride * np.arange(epochs)
-    observations = np.take_along_axis(errors, np.minimum(at, samples - 1)[..., None] * np.ones((1, 1, 3), int), axis=1)
-    observations = observations - 3.0 * rng.normal(size=observations.shape)
+    fix_errors = 3.0 * rng.normal(size=(runs, epochs, 2))  # two axes filtered, the third copied
     gate = 1.0 if case == "gate" else None
     observe = None
     if case == "observe":  # fixes that depend on the prediction; NaN: no fix at some epochs
         def observe(j, predicted):
             return np.where(np.abs(predicted) < 4.0, 0.1 * predicted, np.nan)
-    expected = _numpy_filtered(seq, errors, observations, first, gate, observe)
-    out = filtered(seq, errors, observations, gate, first, observe)
+    expected = _numpy_filtered(seq, errors, fix_errors, first, gate, observe)
+    out = filtered(seq, errors, fix_errors.copy(), gate, first, observe)
     np.testing.assert_allclose(out, expected, rtol=0, atol=KERNEL_RTOL * np.abs(errors).max())
+    np.testing.assert_array_equal(out[..., 2], errors[..., 2])
     if case == "gate":
         assert (np.abs(out - errors) < 1e-9).any() and (np.abs(out - errors) > 1e-3).any()  # some rejected, some not
 
@@ -131,9 +133,11 @@ def test_normalized_errors_match_the_filter_covariance():
         x = x @ Phi.T + rng.multivariate_normal([0, 0], Qd, size=runs)
         truth[:, j] = x[:, 0]
     z = truth + rng.normal(0, 2.0, size=truth.shape)
-    samples = (epochs + 1) * stride
-    est = -filtered(seq, np.zeros((runs, samples, 1)), z[..., None])[:, stride::stride, 0][:, :epochs]
-    nees = (truth - est) ** 2 / seq.P_post[:, 0, 0]
+    errors = np.zeros((runs, (epochs + 1) * stride, 1))
+    errors[:, stride::stride, 0] = truth
+    # z = error - fix error = truth + noise
+    residual = filtered(seq, errors, (truth - z)[..., None])[:, stride::stride, 0]
+    nees = residual**2 / seq.P_post[:, 0, 0]
     # mean of `runs` chi2(1) has sd sqrt(2 / runs) = 0.022; 5 sd per epoch
     assert np.all(np.abs(nees.mean(axis=0) - 1.0) < 5 * np.sqrt(2 / runs))
 

@@ -70,7 +70,7 @@ def _pairwise_sum(a):
     return sums[0]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def run_stats(errors_n):
     """(runs, 6) per-run mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e|
     of horizontal errors ``errors_n[..., :2]`` (runs, samples, >= 2), m."""

@@ -7,16 +7,14 @@ cached next to this file; imported on first use, never by the CLI start-up.
 
 Small matrices (n <= 2 states, one position observation) are written out as loops in
 the order numpy's ``@`` sums them, so the results match the numpy formulation in the
-equation comments to rounding.
+equation comments to rounding. The loops run in the calling thread: a filter pass is one
+sweep over memory (~1 ms for a 25-run chunk), and on the shared 2-core machine a thread
+pool's wake-ups and spin-waits cost more CPU than that (``critical accuracy``: 7.5 s CPU
+threaded, 5.7 s serial, same load).
 """
 
 import numpy as np
-from numba import njit, prange
-
-_AXES_PER_TASK = 8
-"""Axes one thread filters together: 8 float64 fill a cache line of a (runs, samples,
-axes) array, so a task reads each line of its samples once (lincov filters hundreds of
-axes of one run)."""
+from numba import njit
 
 
 @njit(cache=True, inline="always")
@@ -79,57 +77,54 @@ def gains(Phi, Qd, r_m2, P0, epochs):
     return K, S, P_prior, P_post
 
 
-@njit(cache=True, parallel=True)
-def filter_epochs(x, observations, start, Phi, K, limit_m, extrapolation, errors, out, first, last):
-    """Epochs ``first..last-1`` of every run and axis, writing ``errors - estimate``.
+@njit(cache=True)
+def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, first, last):
+    """Epochs ``first..last-1`` of every run, writing ``errors - estimate``.
 
     Parameters
     ----------
-    x : (runs, axes, n) prior state at epoch ``first``, updated in place to the prior at ``last``.
-    observations : (runs, epochs, axes) observed error z at each epoch, m; an observation
-        that is not finite (no fix) or whose innovation exceeds ``limit_m[j]`` is not used.
+    x : (runs, axes, 2) prior state at epoch ``first`` of the filtered axes (an order-1 filter
+        padded with a zero second state that its gains, transition and extrapolation never
+        touch), updated in place to the prior at ``last``.
+    errors, out : (runs, samples, total axes >= axes), m: ``out = errors - position estimate``
+        on the filtered axes (the first ``axes``), ``out = errors`` on the others, at the
+        samples of these epochs (each epoch's stride of samples inside the flight), and before
+        epoch 0 (no estimate yet) when ``first`` is 0.
+    fix_m : (runs, epochs, axes) fix error at each epoch, m: the observation of epoch j is
+        ``z = errors[r, epoch sample] - fix_m[r, j]``; one that is not finite (no fix) or
+        whose innovation exceeds ``limit_m[j]`` is not used.
     start : (runs,) output sample of each run's epoch 0 (epoch j at ``start + j * stride``).
-    Phi, K, extrapolation : :class:`navtrade.fusion.linear.GainSequence` arrays (stride = len(extrapolation)).
-    errors, out : (runs, samples, axes), m: ``out = errors - position estimate`` at the samples
-        of these epochs (each epoch's stride of samples inside the flight), and before epoch 0
-        (no estimate) when ``first`` is 0.
+    Phi (2, 2), K (epochs, 2), extrapolation (stride, 2) : the gain sequence (padded).
     """
-    runs, axes, n = x.shape
-    samples = errors.shape[1]
+    runs, axes = x.shape[0], x.shape[1]
+    samples, total = errors.shape[1], errors.shape[2]
     stride = extrapolation.shape[0]
-    blocks = (axes + _AXES_PER_TASK - 1) // _AXES_PER_TASK
-    for task in prange(runs * blocks):
-        r = task // blocks
-        a0 = (task % blocks) * _AXES_PER_TASK
-        a1 = min(a0 + _AXES_PER_TASK, axes)
-        prior = np.empty(n)
+    state = np.empty((axes, 2))  # the run's posterior, contiguous while its span is written
+    for r in range(runs):
         if first == 0:
             for s in range(min(start[r], samples)):
-                for a in range(a0, a1):
+                for a in range(total):
                     out[r, s, a] = errors[r, s, a]
         for j in range(first, last):
             s0 = start[r] + j * stride
             if s0 >= samples:  # past the flight: nothing left to write
                 break
-            # x = x + K (z - H x)
-            for a in range(a0, a1):
-                innovation = observations[r, j, a] - x[r, a, 0]
+            # x = x + K (z - H x),  z = e - e_fix
+            for a in range(axes):
+                x0, x1 = x[r, a, 0], x[r, a, 1]
+                innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
                 if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
-                    for k in range(n):
-                        x[r, a, k] = x[r, a, k] + innovation * K[j, k]
-            # position i samples after the epoch: sum_k extrapolation[i, k] x_k
+                    x0 = x0 + innovation * K[j, 0]
+                    x1 = x1 + innovation * K[j, 1]
+                state[a, 0], state[a, 1] = x0, x1
+                # x = Phi x
+                x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
+                x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
+            # position i samples after the epoch: extrapolation[i] . x
             for i in range(min(stride, samples - s0)):
-                for a in range(a0, a1):
-                    estimate = x[r, a, 0] * extrapolation[i, 0]
-                    for k in range(1, n):
-                        estimate += x[r, a, k] * extrapolation[i, k]
-                    out[r, s0 + i, a] = errors[r, s0 + i, a] - estimate
-            # x = Phi x
-            for a in range(a0, a1):
-                for k in range(n):
-                    prior[k] = x[r, a, k]
-                for i in range(n):
-                    acc = prior[0] * Phi[i, 0]
-                    for k in range(1, n):
-                        acc += prior[k] * Phi[i, k]
-                    x[r, a, i] = acc
+                s = s0 + i
+                e0, e1 = extrapolation[i, 0], extrapolation[i, 1]
+                for a in range(axes):
+                    out[r, s, a] = errors[r, s, a] - (state[a, 0] * e0 + state[a, 1] * e1)
+                for a in range(axes, total):
+                    out[r, s, a] = errors[r, s, a]

@@ -98,54 +98,63 @@ def gain_sequence(spec: AxisFilter, step_s: float, stride: int, epochs: int) -> 
 def filtered(
     seq: GainSequence,
     errors: np.ndarray,
-    observations: np.ndarray,
+    fix_errors: np.ndarray,
     gate_sigma: float | None = None,
     first_sample: np.ndarray | None = None,
     observe: Callable[[int, np.ndarray], np.ndarray] | None = None,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
     """``errors - estimate``: the errors less the filter's estimate of them at every output
-    sample, from observations at epochs ``stride, 2 stride, ...`` (stride = ``len(seq.extrapolation)``).
+    sample, from observations ``z = error - fix_error`` at epochs ``stride, 2 stride, ...``
+    (stride = ``len(seq.extrapolation)``).
 
     Parameters
     ----------
-    errors : ndarray, shape (runs, samples, axes), m: the errors the filter estimates.
-    observations : ndarray, shape (runs, epochs, axes), m: the observed error at each epoch;
-        a non-finite one (no fix) is not used.
+    errors : ndarray, shape (runs, samples, total axes), m: the errors; the first ``axes``
+        (those of ``fix_errors``) are filtered, the others copied (unaided).
+    fix_errors : ndarray, shape (runs, epochs, axes), m: the fix error at each epoch; a
+        non-finite one (no fix) is not used.
     gate_sigma : reject an observation whose innovation exceeds this many sigma.
     first_sample : ndarray, shape (runs,), optional: each run's first epoch sample
         (epoch j at ``first_sample + j * stride``); the gains stay shared, as if every
         filter had started one stride before its first epoch.
     observe : optional, for fixes that depend on the estimate so far (SM in the loop):
-        ``observe(j, predicted)`` gets the predicted output error ``observations[:, j]
-        - x_position`` (runs, axes) and returns the fix errors (runs, axes), NaN where no
-        fix is used; the observation is then ``observations[:, j]`` minus them.
-    out : ndarray, shape (runs, samples, axes), optional: where to write the result (may be
-        a view, e.g. the horizontal axes of a (runs, samples, 3) array).
+        ``observe(j, predicted)`` gets the predicted output error at epoch j (the error
+        less the predicted estimate, (runs, axes)) and returns the fix errors (runs, axes),
+        NaN where no fix is used; they are written into ``fix_errors[:, j]`` (whose values
+        before are not read).
+    out : ndarray, shape (runs, samples, total axes), optional: where to write the result
+        (a view, e.g. the horizontal axes of a (runs, samples, 3) array, may be).
 
     Returns
     -------
-    ndarray, shape (runs, samples, axes), m: ``errors`` where there is no estimate yet
-    (before each run's first epoch), ``errors`` minus the position component of the
-    estimate from then on.
+    ndarray, shape (runs, samples, total axes), m: ``errors`` where there is no estimate yet
+    (before each run's first epoch) and on the unfiltered axes, ``errors`` minus the
+    position component of the estimate on the filtered axes from then on.
     """
-    from navtrade.fusion import _linear_kernel
+    from navtrade.fusion import _linear_kernel  # numba loads on the first filter, not at import
 
-    runs, samples, axes = errors.shape
-    epochs = observations.shape[1]
+    runs, samples, _ = errors.shape
+    _, epochs, axes = fix_errors.shape
+    n = seq.Phi.shape[0]
+    if n > 2:
+        raise ValueError(f"filter order = {n}: the compiled filter has 1 or 2 states")
     stride = len(seq.extrapolation)
     start = np.full(runs, stride) if first_sample is None else np.asarray(first_sample, dtype=np.int64)
     if runs and int(start.min()) + epochs * stride < samples:
         raise ValueError(f"{epochs} epochs every {stride} samples end before the {samples} output samples")
     out = np.empty_like(errors) if out is None else out
     limit_m = np.full(epochs, np.inf) if gate_sigma is None else gate_sigma * np.sqrt(seq.innovation_var)
-    x = np.zeros((runs, axes, seq.Phi.shape[0]))
-    args = start, seq.Phi, seq.gains, limit_m, seq.extrapolation, errors, out
+    # an order-1 filter as two states: a second one that its padded arrays never touch
+    Phi, gains, extrapolation = np.eye(2), np.zeros((epochs, 2)), np.zeros((stride, 2))
+    Phi[:n, :n], gains[:, :n], extrapolation[:, :n] = seq.Phi, seq.gains, seq.extrapolation
+    x = np.zeros((runs, axes, 2))
+    args = start, Phi, gains, limit_m, extrapolation, out
     if observe is None:
-        _linear_kernel.filter_epochs(x, observations, *args, 0, epochs)
+        _linear_kernel.filter_epochs(x, errors, fix_errors, *args, 0, epochs)
         return out
-    z = np.empty_like(observations)
     for j in range(epochs):  # the fix of epoch j needs the prediction from epochs before it
-        z[:, j] = observations[:, j] - observe(j, observations[:, j] - x[..., 0])
-        _linear_kernel.filter_epochs(x, z, *args, j, j + 1)
+        at_epoch = errors[np.arange(runs), np.minimum(start + j * stride, samples - 1), :axes]
+        fix_errors[:, j] = observe(j, at_epoch - x[..., 0])
+        _linear_kernel.filter_epochs(x, errors, fix_errors, *args, j, j + 1)
     return out

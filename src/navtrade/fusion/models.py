@@ -92,30 +92,27 @@ def apply_filter(
     fix_errors: np.ndarray | None,
     gate_sigma: float | None = None,
     observe: SmObserver | None = None,
-    vertical_m: np.ndarray | None = None,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``errors - estimate`` for errors (runs, samples, axes), fix errors (runs, epochs, axes), m,
-    or fixes from ``observe`` given the vertical errors at the epochs ``vertical_m`` (runs, epochs);
-    written to ``out`` (runs, samples, axes) when given (a view of a larger array may be)."""
+    """``errors - estimate`` for errors (runs, samples, total axes) and fix errors (runs,
+    epochs, axes), m, or fixes on the horizontal axes from ``observe`` (errors (runs, samples,
+    3): its vertical errors at the epochs go to the observer); the axes beyond the fixes' are
+    copied. Written to ``out`` (runs, samples, total axes) when given (a view may be)."""
     out = np.empty_like(errors) if out is None else out
     count = epochs.indices.shape[-1]
     if count == 0:
         out[...] = errors
         return out
     seq = gain_sequence(spec, step_s, epochs.stride, count)
-    if epochs.first is None:
-        at_epochs = errors[:, epochs.indices]
-    else:  # per-run epochs; those past the flight only touch samples past it
-        at_epochs = np.take_along_axis(errors, np.maximum(epochs.indices, 0)[..., None], axis=1)
     if observe is None:
-        return filtered(seq, errors, at_epochs - fix_errors, gate_sigma, epochs.first, out=out)
+        return filtered(seq, errors, fix_errors, gate_sigma, epochs.first, out=out)
+    vertical_m = errors[:, epochs.indices, 2]
 
     def step(j: int, predicted: np.ndarray) -> np.ndarray:
         predicted_n = np.concatenate([predicted, vertical_m[:, j, None]], axis=1)
         return observe(j, predicted_n, seq.P_prior[j, 0, 0], seq.innovation_var[j])
 
-    return filtered(seq, errors, at_epochs, observe=step, out=out)
+    return filtered(seq, errors, np.empty((len(errors), count, 2)), observe=step, out=out)
 
 
 @dataclass(frozen=True)
@@ -211,12 +208,8 @@ def fuse(
         prior, spec = vo_stage_n, sm_stage_filter(scenario.sm, scenario.fusion)
     else:
         raise ValueError(f"fusion.model = {model!r}: the linear models are {', '.join(LINEAR_MODELS)}")
-    out = np.empty_like(prior)
-    out[..., 2] = prior[..., 2]  # the SM filter is horizontal
+    # the SM filter is horizontal: the vertical passes through
     if sm_observe is None:
         fixes = scene_matching.sm_errors(scenario.sm, sm.indices, samples, seed, runs)
-        apply_filter(spec, step, sm, prior[..., :2], fixes, scenario.fusion.sm_gate_sigma, out=out[..., :2])
-    else:
-        apply_filter(spec, step, sm, prior[..., :2], None, observe=sm_observe, vertical_m=prior[:, sm.indices, 2],
-                     out=out[..., :2])
-    return out
+        return apply_filter(spec, step, sm, prior, fixes, scenario.fusion.sm_gate_sigma)
+    return apply_filter(spec, step, sm, prior, None, observe=sm_observe)
