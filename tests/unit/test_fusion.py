@@ -14,17 +14,9 @@ EXPM_RTOL = 1e-10  # relative (Phi entries are O(1)): scipy expm is accurate to 
 KERNEL_RTOL = 1e-12
 
 
-def _continuous(spec):
-    """F (the shift) and Qc of an AxisFilter's chain of integrators."""
-    F = np.diag(np.ones(spec.order - 1), 1)
-    Qc = np.zeros((spec.order, spec.order))
-    Qc[-1, -1] = spec.q
-    return F, Qc
-
-
 def _numpy_gains(spec, step_s, stride, epochs):
     """The gain recursion in numpy (kalman.predict / correct): the kernel's oracle."""
-    Phi, Qd = kalman.van_loan(*_continuous(spec), stride * step_s)
+    Phi, Qd = kalman.van_loan(*spec.continuous(), stride * step_s)
     H, R, P = np.eye(1, spec.order), np.array([[spec.r_m2]]), np.diag(spec.p0).astype(float)
     rows = []
     for _ in range(epochs):
@@ -64,8 +56,8 @@ def _numpy_filtered(seq, errors, fix_errors, first_sample=None, gate_sigma=None,
 def test_compiled_gains_match_the_numpy_recursion(spec):
     seq = gain_sequence(spec, 0.1, 17, 300)
     Phi, Qd = spec.discrete(1.7)
-    np.testing.assert_allclose(Phi, kalman.van_loan(*_continuous(spec), 1.7)[0], rtol=EXPM_RTOL, atol=EXPM_RTOL)
-    np.testing.assert_allclose(Qd, kalman.van_loan(*_continuous(spec), 1.7)[1], rtol=EXPM_RTOL)
+    np.testing.assert_allclose(Phi, kalman.van_loan(*spec.continuous(), 1.7)[0], rtol=EXPM_RTOL, atol=EXPM_RTOL)
+    np.testing.assert_allclose(Qd, kalman.van_loan(*spec.continuous(), 1.7)[1], rtol=EXPM_RTOL)
     for compiled, oracle in zip((seq.gains, seq.innovation_var, seq.P_prior, seq.P_post), _numpy_gains(spec, 0.1, 17, 300)):
         np.testing.assert_allclose(compiled, oracle, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(oracle).max())
 
@@ -125,7 +117,7 @@ def test_normalized_errors_match_the_filter_covariance():
     spec = AxisFilter(2, q=0.5, r_m2=4.0, p0=(9.0, 1.0))
     stride, epochs, runs = 10, 60, 4000
     seq = gain_sequence(spec, 0.1, stride, epochs)
-    Phi, Qd = kalman.van_loan(*_continuous(spec), stride * 0.1)
+    Phi, Qd = kalman.van_loan(*spec.continuous(), stride * 0.1)
     rng = np.random.default_rng(11)
     x = rng.multivariate_normal([0, 0], np.diag(spec.p0), size=runs)
     truth = np.empty((runs, epochs))

@@ -39,6 +39,13 @@ class AxisFilter:
     r_m2: float
     p0: tuple[float, ...]
 
+    def continuous(self) -> tuple[np.ndarray, np.ndarray]:
+        """F (the shift matrix) and Qc, (n, n) each."""
+        F = np.diag(np.ones(self.order - 1), 1)
+        Qc = np.zeros((self.order, self.order))
+        Qc[-1, -1] = self.q
+        return F, Qc
+
     def discrete(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Transition Phi and process noise covariance Qd over ``dt_s``, (n, n) each.
 
