@@ -1,6 +1,13 @@
-"""Wall time of `reproduce --quick` and the full `reproduce`, and the amortized cost of
-one Monte Carlo run of the paper flight inside a sweep (MEMS+SM and VN+MEMS+SM)."""
+"""Wall and CPU time of `reproduce --quick` and the full `reproduce`, per step, and the
+amortized cost of one Monte Carlo run of the paper flight inside a sweep (MEMS+SM and
+VN+MEMS+SM).
 
+Usage: ``python bench/bench_reproduce.py [--quick-only]``. The machine is shared: compare
+CPU seconds, or wall seconds measured in the same run (``bench/bench_ins.py --before REV``
+times whole commands at another revision beside this tree).
+"""
+
+import os
 import sys
 import tempfile
 import time
@@ -19,6 +26,28 @@ def amortized_ms(model: str, runs: int = 200) -> float:
     return 1000 * (time.perf_counter() - t) / sweep.total_work(grid)
 
 
+def timed_reproduce(quick: bool) -> None:
+    """One reproduction with the wall and CPU seconds of each of its steps."""
+    steps: list[tuple[str, float, float]] = []
+
+    def log(line: str) -> None:  # "reproduce: step i/n, NAME, ..." as each step starts
+        steps.append((line.split(", ")[1], time.perf_counter(), time.process_time()))
+
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as out:
+        t, c = time.perf_counter(), time.process_time()
+        result = reproduce(out, quick=quick, log=log)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+    steps.append(("end", time.perf_counter(), time.process_time()))
+    held = sum(claim.holds is True for claim in result.claims)
+    judged = sum(claim.holds is not None for claim in result.claims)
+    print(f"\nreproduce {'--quick' if quick else '(full)'}: wall {wall:.1f} s, CPU {cpu:.1f} s (load average "
+          f"{load:.1f} -> {os.getloadavg()[0]:.1f}), {held} claims hold of {judged}")
+    print(f"{'step':20s} {'wall s':>8s} {'CPU s':>8s}")
+    for (name, w0, c0), (_, w1, c1) in zip(steps, steps[1:]):
+        print(f"{name:20s} {w1 - w0:8.1f} {c1 - c0:8.1f}")
+
+
 def main():
     for model in ("mems+sm", "vn+mems+sm"):
         print(f"amortized per Monte Carlo run of the paper flight, {model}: {amortized_ms(model):.3f} ms "
@@ -26,12 +55,7 @@ def main():
     for quick in (True, False):
         if not quick and "--quick-only" in sys.argv:
             break
-        with tempfile.TemporaryDirectory() as out:
-            t = time.perf_counter()
-            result = reproduce(out, quick=quick)
-            wall = time.perf_counter() - t
-        held = sum(c.holds is True for c in result.claims)
-        print(f"reproduce {'--quick' if quick else '(full)'}: {wall:.1f} s, {held} claims hold of {sum(c.holds is not None for c in result.claims)}")
+        timed_reproduce(quick)
 
 
 if __name__ == "__main__":

@@ -22,13 +22,14 @@ budget for all made lincov's critical time 9x slower). A cache's newest entry is
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import inspect
 import itertools
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterator
 from typing import Any, TypeVar
 
 import numpy as np
@@ -40,6 +41,7 @@ TOTAL_MAX_BYTES = 32 * 2**20
 """All ``per_run`` caches together: bounds what a long ``evaluate`` leaves behind
 (docs/performance.md, memory); the entries root finding reuses at the default run counts
 are a few MB each."""
+_total_max_bytes = TOTAL_MAX_BYTES  # the budget in force (:func:`total_budget` raises it for a block)
 _LOCK = threading.Lock()  # one for all caches: eviction crosses them
 _CLOCK = itertools.count()
 
@@ -122,10 +124,10 @@ class _Cache:
 
 
 def _evict_total() -> None:
-    """Drop the least recently used entries of the ``per_run`` caches beyond :data:`TOTAL_MAX_BYTES` (under ``_LOCK``)."""
+    """Drop the least recently used entries of the ``per_run`` caches beyond the budget in force (under ``_LOCK``)."""
     per_run = [cache for cache in _CACHES if cache.per_run]
     total = sum(cache._bytes for cache in per_run)
-    while total > TOTAL_MAX_BYTES:
+    while total > _total_max_bytes:
         evictable = [cache for cache in per_run if len(cache._items) > 1]
         if not evictable:
             return
@@ -133,6 +135,22 @@ def _evict_total() -> None:
         before = oldest._bytes
         oldest._drop_oldest()
         total -= before - oldest._bytes
+
+
+@contextlib.contextmanager
+def total_budget(max_bytes: int) -> Iterator[None]:
+    """Let the ``per_run`` caches together keep ``max_bytes`` inside the block, then evict
+    back down to :data:`TOTAL_MAX_BYTES` (``navtrade reproduce``: root finding on 100 runs
+    re-reads their free-INS errors and SM draws, ~40 MB, at every evaluation)."""
+    global _total_max_bytes
+    with _LOCK:
+        saved, _total_max_bytes = _total_max_bytes, max_bytes
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _total_max_bytes = saved
+            _evict_total()
 
 
 def cached(max_bytes: int = DEFAULT_MAX_BYTES, per_run: bool = False) -> Callable[[F], F]:

@@ -19,6 +19,7 @@ import numpy as np
 import xarray as xr
 
 from navtrade import __version__, labels, plots
+from navtrade._cache import total_budget
 from navtrade.analysis import critical
 from navtrade.config import LINEAR_MODELS, Scenario, load_scenario
 from navtrade.experiments import montecarlo as mc
@@ -139,9 +140,10 @@ class Reproducer:
     ) -> None:
         self.result.claims.append(Claim(figure, statement, paper, ours, holds, kind, engine))
 
-    def _sweep(self, base: Scenario, axes: dict) -> xr.Dataset:
-        grid = sweeps.build_grid(base, axes, ["mems+sm", "vn+mems+sm"])
-        return sweeps.run_sweep(grid, progress=self.advance)
+    def _sweeps(self, *grids: tuple[Scenario, dict]) -> list[xr.Dataset]:
+        """Sweeps of both crossing models, one per (base, axes), run as one (shared INS per IMU)."""
+        built = [sweeps.build_grid(base, axes, CROSSING_MODELS) for base, axes in grids]
+        return sweeps.run_sweeps(built, progress=self.advance)
 
     def fig2(self) -> None:
         scenario = self.base.with_overrides(
@@ -171,17 +173,13 @@ class Reproducer:
 
     def fig3_5(self) -> None:
         p = self.plan
-        a = self._sweep(
-            self.base.with_overrides({"imu.grade": 50}),
-            {"sm.interval_s": p.fig3a_interval_s, "sm.accuracy_m": [10, 50, 100]},
-        )
-        b = self._sweep(
-            self.base.with_overrides({"sm.accuracy_m": 30}),
-            {"imu.grade": p.grade_grid, "sm.interval_s": [10, 30, 60, 100]},
-        )
-        c = self._sweep(
-            self.base.with_overrides({"sm.interval_s": 60}),
-            {"imu.grade": p.grade_grid, "sm.accuracy_m": [10, 30, 50, 100]},
+        a, b, c = self._sweeps(
+            (self.base.with_overrides({"imu.grade": 50}),
+             {"sm.interval_s": p.fig3a_interval_s, "sm.accuracy_m": [10, 50, 100]}),
+            (self.base.with_overrides({"sm.accuracy_m": 30}),
+             {"imu.grade": p.grade_grid, "sm.interval_s": [10, 30, 60, 100]}),
+            (self.base.with_overrides({"sm.interval_s": 60}),
+             {"imu.grade": p.grade_grid, "sm.accuracy_m": [10, 30, 50, 100]}),
         )
         for number, model in (("3", "mems+sm"), ("5", "vn+mems+sm")):
             self._figure(
@@ -347,12 +345,12 @@ class Reproducer:
 
     def fig7(self) -> list[dict]:
         p = self.plan
-        cases = [{"imu.grade": g, "sm.accuracy_m": a} for a in p.fig7_accuracy_m for g in p.fig7_grades]
-        results = [
-            r.as_dict("critical_time_s")
-            for r in critical.critical_time(self.base, cases, p.fig7_interval_s, progress=self.advance,
-                                            engine=p.engine)
-        ]
+        # grade by grade: the SM accuracies of one IMU grade share its cached free INS and VO stage
+        cases = [{"imu.grade": g, "sm.accuracy_m": a} for g in p.fig7_grades for a in p.fig7_accuracy_m]
+        per_case: dict[tuple, list] = {}
+        for r in critical.critical_time(self.base, cases, p.fig7_interval_s, progress=self.advance, engine=p.engine):
+            per_case.setdefault((r.fixed["imu.grade"], r.fixed["sm.accuracy_m"]), []).append(r.as_dict("critical_time_s"))
+        results = [r for a in p.fig7_accuracy_m for g in p.fig7_grades for r in per_case[g, a]]
         self._figure(
             plots.critical_time(results),
             "fig7_critical_time.png",
@@ -532,6 +530,12 @@ def _growth_exponent(ds: xr.Dataset) -> float:
     return float(np.median(slopes)) if slopes else float("nan")
 
 
+REPRODUCE_CACHE_BYTES = 64 * 2**20
+"""The per-run caches' shared budget during a reproduction: Fig. 4's root finding re-reads
+the free-INS errors and SM draws of its 100 runs (~40 MB) at every evaluation; under the
+default 32 MB it recomputed the INS each time (3x its cost)."""
+
+
 def reproduce(
     out: Path, quick: bool = False, advance: Callable[[int], None] | None = None, base: Scenario | None = None,
     log: Callable[[str], None] | None = None,
@@ -543,10 +547,11 @@ def reproduce(
     steps = (rep.fig2, rep.fig3_5, rep.fig4, rep.fig6, rep.fig7, rep.fig7_random_phase, rep.fig8, rep.physical,
              rep.stability)
     start = time.monotonic()
-    for i, step in enumerate(steps):
-        if log:
-            log(f"reproduce: step {i + 1}/{len(steps)}, {step.__name__}, {time.monotonic() - start:.0f} s elapsed")
-        step()
+    with total_budget(REPRODUCE_CACHE_BYTES):
+        for i, step in enumerate(steps):
+            if log:
+                log(f"reproduce: step {i + 1}/{len(steps)}, {step.__name__}, {time.monotonic() - start:.0f} s elapsed")
+            step()
     write_report(rep.result, Path(out), plan, quick)
     return rep.result
 

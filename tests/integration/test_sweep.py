@@ -31,6 +31,16 @@ def test_dataset_has_one_dimension_per_key_plus_model_with_units(small):
     assert float(ds.mean_error_m.sel({"sm.interval_s": 50, "sm.accuracy_m": 30, "model": "vn+mems+sm"})) == one["mean_error_m"]
 
 
+def test_sweeps_run_together_equal_each_run_alone(small):
+    # overlapping grids (the cells of interval 20 s, SM 30 m are in both) and two IMU grades
+    grids = [sweep.build_grid(small, {"sm.interval_s": [10, 20], "sm.accuracy_m": [30]}, ["mems+sm", "vn+mems+sm"]),
+             sweep.build_grid(small.with_overrides({"sm.interval_s": 20}), {"imu.grade": [50, 150], "sm.accuracy_m": [30, 60]},
+                              ["mems+sm"])]
+    together = sweep.run_sweeps(grids)
+    for grid, ds in zip(grids, together):
+        xr.testing.assert_identical(ds, sweep.run_sweep(grid))  # bit for bit, attributes too
+
+
 def test_error_grows_with_sm_accuracy_value_and_interval(small):
     grid = sweep.build_grid(small, {"sm.interval_s": [5, 10, 20, 40, 80], "sm.accuracy_m": [5, 20, 80, 320]}, ["mems+sm", "vn+mems+sm"])
     mean = sweep.run_sweep(grid).mean_error_m

@@ -182,3 +182,22 @@ def test_the_eskf_gains_read_no_montecarlo_key():
         other = eskf.covariance_pass(_changed(base, key, value, annotation), truth)
         for field in ("K_vo", "K_sm", "S_sm", "sigma", "P_position"):
             assert np.array_equal(getattr(other, field), getattr(reference, field)), f"{key}: {field}"
+
+
+def test_a_raised_total_budget_keeps_more_and_evicts_back_after_the_block():
+    from navtrade import _cache
+
+    @_cache.cached(per_run=True)
+    def block(index: int) -> np.ndarray:
+        return np.zeros(_cache.TOTAL_MAX_BYTES // 16)  # 1/2 of the default budget each
+
+    try:
+        with _cache.total_budget(4 * _cache.TOTAL_MAX_BYTES):
+            for i in range(3):
+                block(i)
+            assert len(block.cache._items) == 3  # 1.5 default budgets: kept under the raised one
+        assert len(block.cache._items) == 1  # back under the default: the newest alone
+        block(3)
+        assert len(block.cache._items) == 1
+    finally:
+        _cache._CACHES.remove(block.cache)

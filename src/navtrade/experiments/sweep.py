@@ -215,6 +215,17 @@ def run_sweep(grid: Grid, progress: Callable[[int], None] | None = None) -> xr.D
     return to_dataset(grid, cell_stats(grid.cells, progress=progress))
 
 
+def run_sweeps(grids: Sequence[Grid], progress: Callable[[int], None] | None = None) -> list[xr.Dataset]:
+    """:func:`run_sweep` of several grids at once: their cells that share INS inputs share
+    one free INS (and VO stage), and a cell that several grids hold is simulated once."""
+    first: dict[Scenario, Cell] = {}
+    for grid in grids:
+        for cell in grid.cells:
+            first.setdefault(cell.scenario, cell)
+    stats = dict(zip(first, cell_stats(list(first.values()), progress=progress)))
+    return [to_dataset(grid, [stats[cell.scenario] for cell in grid.cells]) for grid in grids]
+
+
 def total_work(grid: Grid) -> int:
     """Run-cells of the grid (the progress total)."""
     return sum(cell.scenario.montecarlo.runs for cell in grid.cells)
