@@ -100,3 +100,18 @@ def test_cli_lincov_sweep_matches_monte_carlo(tmp_path):
     assert exact.attrs["engine"] == "lincov" and float(exact.se_mean_error_m.max()) == 0.0
     # 100 runs: se ~0.3 %; the engines agree to well under 2 %
     np.testing.assert_allclose(exact.mean_error_m, sampled.mean_error_m, rtol=0.02)
+
+
+def test_balanced_chunks_cover_the_runs_once_within_one_and_a_half_chunks():
+    for start, stop, size in [(0, 30, 25), (0, 120, 25), (5, 6, 25), (0, 100, 25), (3, 40, 7), (0, 0, 25)]:
+        chunks = sweep.balanced_chunks(start, stop, size)
+        assert np.array_equal(np.concatenate(chunks or [np.arange(0)]), np.arange(start, stop))
+        assert all(1 <= len(c) <= 1.5 * size for c in chunks)
+    assert [len(c) for c in sweep.balanced_chunks(0, 30, 25)] == [30]  # not 25 + 5
+
+
+def test_sweep_cells_do_not_depend_on_the_chunking(small, monkeypatch):
+    grid = sweep.build_grid(small, {"sm.interval_s": [10, 40]}, ["mems+sm", "vn+mems+sm"])
+    whole = sweep.run_sweep(grid)
+    monkeypatch.setattr(sweep.mc, "chunk_size", lambda scenario: 2)  # 6 runs: 3 chunks
+    xr.testing.assert_identical(sweep.run_sweep(grid), whole)

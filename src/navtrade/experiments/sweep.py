@@ -143,6 +143,16 @@ def build_grid(base: Scenario, axes: dict[str, list], models: Sequence[str] | No
     return Grid(base, axes, models, tuple(cells))
 
 
+def balanced_chunks(start: int, stop: int, size: int) -> list[np.ndarray]:
+    """Runs ``[start, stop)`` in equal chunks of at most 1.5 ``size``: a remainder of a few
+    runs joins the others (30 runs of the paper flight are one chunk, not 25 + 5; each
+    chunk of each cell pays the same fixed cost per call, and results do not depend on
+    the chunking)."""
+    if stop <= start:
+        return []
+    return np.array_split(np.arange(start, stop), max(1, int((stop - start) / size + 0.5)))
+
+
 def cell_stats(
     cells: Sequence[Cell], run_range: tuple[int, int] | None = None, progress: Callable[[int], None] | None = None
 ) -> list[RunStats]:
@@ -157,7 +167,7 @@ def cell_stats(
     for members in groups.values():
         first = cells[members[0]].scenario
         start, stop = run_range or (0, first.montecarlo.runs)
-        for runs in mc.run_chunks(stop - start, mc.chunk_size(first), start):
+        for runs in balanced_chunks(start, stop, mc.chunk_size(first)):
             linear = [i for i in members if cells[i].model != "eskf"]
             ins_errors = mc.ins_position_errors(first, runs) if linear else None
             for i in members:
