@@ -1,0 +1,130 @@
+"""Compiled recursions of the per-axis linear filters (numba, cached on disk).
+
+The one implementation of :func:`navtrade.fusion.linear.gain_sequence`'s covariance
+recursion (:func:`gains`) and of :func:`navtrade.fusion.linear.filtered`'s state
+recursion (:func:`filter_epochs`). Compiled on the first call of an installation and
+cached next to this file; imported on first use, never by the CLI start-up.
+
+Small matrices (n <= 2 states, one position observation) are written out as loops in
+the order numpy's ``@`` sums them, so the results match the numpy formulation in the
+equation comments to rounding. The loops run in the calling thread: a filter pass is one
+sweep over memory (~1 ms for a 25-run chunk), and on the shared 2-core machine a thread
+pool's wake-ups and spin-waits cost more CPU than that (``critical accuracy``: 7.5 s CPU
+threaded, 5.7 s serial, same load).
+"""
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _sandwich(A, P, B, out, tmp):
+    """``out = A P B'`` for (n, n) matrices."""
+    n = P.shape[0]
+    for i in range(n):
+        for m in range(n):
+            acc = A[i, 0] * P[0, m]
+            for k in range(1, n):
+                acc += A[i, k] * P[k, m]
+            tmp[i, m] = acc
+    for i in range(n):
+        for m in range(n):
+            acc = tmp[i, 0] * B[m, 0]
+            for k in range(1, n):
+                acc += tmp[i, k] * B[m, k]
+            out[i, m] = acc
+
+
+@njit(cache=True)
+def gains(Phi, Qd, r_m2, P0, epochs):
+    """Gains (epochs, n), innovation variances (epochs,), prior and posterior covariances
+    (epochs, n, n) of a filter observing state 0 with variance ``r_m2`` every epoch."""
+    n = Phi.shape[0]
+    K = np.empty((epochs, n))
+    S = np.empty(epochs)
+    P_prior = np.empty((epochs, n, n))
+    P_post = np.empty((epochs, n, n))
+    P = P0.copy()
+    A = np.empty((n, n))
+    M = np.empty((n, n))
+    tmp = np.empty((n, n))
+    for j in range(epochs):
+        # P = Phi P Phi' + Qd, symmetrized
+        _sandwich(Phi, P, Phi, M, tmp)
+        for i in range(n):
+            for m in range(n):
+                M[i, m] += Qd[i, m]
+        for i in range(n):
+            for m in range(n):
+                P[i, m] = 0.5 * (M[i, m] + M[m, i])
+        P_prior[j] = P
+        # S = H P H' + R ;  K = P H' / S  (H = e_0')
+        S[j] = P[0, 0] + r_m2
+        for i in range(n):
+            K[j, i] = P[0, i] / S[j]
+        # P = (I - K H) P (I - K H)' + K R K', symmetrized
+        for i in range(n):
+            for m in range(n):
+                A[i, m] = (1.0 if i == m else 0.0) - (K[j, i] if m == 0 else 0.0)
+        _sandwich(A, P, A, M, tmp)
+        for i in range(n):
+            for m in range(n):
+                M[i, m] += K[j, i] * r_m2 * K[j, m]
+        for i in range(n):
+            for m in range(n):
+                P[i, m] = 0.5 * (M[i, m] + M[m, i])
+        P_post[j] = P
+    return K, S, P_prior, P_post
+
+
+@njit(cache=True)
+def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, first, last):
+    """Epochs ``first..last-1`` of every run, writing ``errors - estimate``.
+
+    Parameters
+    ----------
+    x : (runs, axes, 2) prior state at epoch ``first`` of the filtered axes (an order-1 filter
+        padded with a zero second state that its gains, transition and extrapolation never
+        touch), updated in place to the prior at ``last``.
+    errors, out : (runs, samples, total axes >= axes), m: ``out = errors - position estimate``
+        on the filtered axes (the first ``axes``), ``out = errors`` on the others, at the
+        samples of these epochs (each epoch's stride of samples inside the flight), and before
+        epoch 0 (no estimate yet) when ``first`` is 0.
+    fix_m : (runs, epochs, axes) fix error at each epoch, m: the observation of epoch j is
+        ``z = errors[r, epoch sample] - fix_m[r, j]``; one that is not finite (no fix) or
+        whose innovation exceeds ``limit_m[j]`` is not used.
+    start : (runs,) output sample of each run's epoch 0 (epoch j at ``start + j * stride``).
+    Phi (2, 2), K (epochs, 2), extrapolation (stride, 2) : the gain sequence (padded).
+    """
+    runs, axes = x.shape[0], x.shape[1]
+    samples, total = errors.shape[1], errors.shape[2]
+    stride = extrapolation.shape[0]
+    state = np.empty((axes, 2))  # the run's posterior, contiguous while its span is written
+    for r in range(runs):
+        if first == 0:
+            for s in range(min(start[r], samples)):
+                for a in range(total):
+                    out[r, s, a] = errors[r, s, a]
+        for j in range(first, last):
+            s0 = start[r] + j * stride
+            if s0 >= samples:  # past the flight: nothing left to write
+                break
+            # x = x + K (z - H x),  z = e - e_fix
+            for a in range(axes):
+                x0, x1 = x[r, a, 0], x[r, a, 1]
+                innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
+                if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
+                    x0 = x0 + innovation * K[j, 0]
+                    x1 = x1 + innovation * K[j, 1]
+                state[a, 0], state[a, 1] = x0, x1
+                # x = Phi x
+                x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
+                x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
+            # position i samples after the epoch: extrapolation[i] . x
+            for i in range(min(stride, samples - s0)):
+                s = s0 + i
+                e0, e1 = extrapolation[i, 0], extrapolation[i, 1]
+                for a in range(axes):
+                    out[r, s, a] = errors[r, s, a] - (state[a, 0] * e0 + state[a, 1] * e1)
+                for a in range(axes, total):
+                    out[r, s, a] = errors[r, s, a]
