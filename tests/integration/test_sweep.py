@@ -31,6 +31,16 @@ def test_dataset_has_one_dimension_per_key_plus_model_with_units(small):
     assert float(ds.mean_error_m.sel({"sm.interval_s": 50, "sm.accuracy_m": 30, "model": "vn+mems+sm"})) == one["mean_error_m"]
 
 
+def test_sweeps_run_together_equal_each_run_alone(small):
+    # overlapping grids (the cells of interval 20 s, SM 30 m are in both) and two IMU grades
+    grids = [sweep.build_grid(small, {"sm.interval_s": [10, 20], "sm.accuracy_m": [30]}, ["mems+sm", "vn+mems+sm"]),
+             sweep.build_grid(small.with_overrides({"sm.interval_s": 20}), {"imu.grade": [50, 150], "sm.accuracy_m": [30, 60]},
+                              ["mems+sm"])]
+    together = sweep.run_sweeps(grids)
+    for grid, ds in zip(grids, together):
+        xr.testing.assert_identical(ds, sweep.run_sweep(grid))  # bit for bit, attributes too
+
+
 def test_error_grows_with_sm_accuracy_value_and_interval(small):
     grid = sweep.build_grid(small, {"sm.interval_s": [5, 10, 20, 40, 80], "sm.accuracy_m": [5, 20, 80, 320]}, ["mems+sm", "vn+mems+sm"])
     mean = sweep.run_sweep(grid).mean_error_m
@@ -90,3 +100,18 @@ def test_cli_lincov_sweep_matches_monte_carlo(tmp_path):
     assert exact.attrs["engine"] == "lincov" and float(exact.se_mean_error_m.max()) == 0.0
     # 100 runs: se ~0.3 %; the engines agree to well under 2 %
     np.testing.assert_allclose(exact.mean_error_m, sampled.mean_error_m, rtol=0.02)
+
+
+def test_balanced_chunks_cover_the_runs_once_within_one_and_a_half_chunks():
+    for start, stop, size in [(0, 30, 25), (0, 120, 25), (5, 6, 25), (0, 100, 25), (3, 40, 7), (0, 0, 25)]:
+        chunks = sweep.balanced_chunks(start, stop, size)
+        assert np.array_equal(np.concatenate(chunks or [np.arange(0)]), np.arange(start, stop))
+        assert all(1 <= len(c) <= 1.5 * size for c in chunks)
+    assert [len(c) for c in sweep.balanced_chunks(0, 30, 25)] == [30]  # not 25 + 5
+
+
+def test_sweep_cells_do_not_depend_on_the_chunking(small, monkeypatch):
+    grid = sweep.build_grid(small, {"sm.interval_s": [10, 40]}, ["mems+sm", "vn+mems+sm"])
+    whole = sweep.run_sweep(grid)
+    monkeypatch.setattr(sweep.mc, "chunk_size", lambda scenario: 2)  # 6 runs: 3 chunks
+    xr.testing.assert_identical(sweep.run_sweep(grid), whole)
