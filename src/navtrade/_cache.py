@@ -167,7 +167,8 @@ def cached(max_bytes: int = DEFAULT_MAX_BYTES, per_run: bool = False) -> Callabl
     (``per_run``: its results are arrays of a chunk of runs, which also share :data:`TOTAL_MAX_BYTES`).
 
     The wrapped function gains ``cache`` (its :class:`_Cache`: ``hits``, ``misses``,
-    ``clear()``, ``key in cache``, ``put(key, value)``) and ``key(*args, **kwargs)`` (the key of a call); :func:`clear_caches` empties every cache at once.
+    ``clear()``, ``key in cache``, ``put(key, value)``) and ``key(*args, **kwargs)`` (the
+    key of a call); :func:`clear_caches` empties every cache at once.
     """
 
     def decorate(function: F) -> F:
