@@ -5,11 +5,13 @@ IMU sample; the flat-earth INS and the ESKF keep only output samples, the wgs84 
 attitude matrices per IMU sample); inside a chunk everything is vectorized over runs.
 """
 
+from __future__ import annotations
+
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from navtrade import __version__, ins, trajectory
 from navtrade._cache import cached
@@ -17,6 +19,9 @@ from navtrade.analysis.metrics import RunStats, summarize
 from navtrade.config import Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
 from navtrade.fusion import models
 from navtrade.sensors import imu as imu_model
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 # runs per chunk x IMU samples: ~6 MB per (runs, samples, 3) array (the IMU draws, the
 # fusion passes, the ESKF's compiled loop; docs/performance.md, memory). A run's cost does
@@ -211,21 +216,23 @@ class _Envelope:
     def __init__(self, samples: int, runs: int):
         self.sum_m = np.zeros(samples)
         self.count = 0
-        # filled in place and partitioned in place: no second copy of it at any time
-        self.kept = np.empty((min(runs, max(1, ENVELOPE_BYTES // (4 * samples))), samples), dtype=np.float32)
+        # (samples, runs): each sample's runs contiguous, so the quantiles partition rows
+        # (over columns, strided, they cost ~0.4 ms a run); filled and partitioned in
+        # place: no second copy of it at any time
+        self.kept = np.empty((samples, min(runs, max(1, ENVELOPE_BYTES // (4 * samples)))), dtype=np.float32)
         self.kept_runs = 0
 
     def add(self, errors_n: np.ndarray) -> None:
         horizontal = np.hypot(errors_n[..., 0], errors_n[..., 1])
         self.sum_m += horizontal.sum(axis=0)
         self.count += len(horizontal)
-        taken = horizontal[: len(self.kept) - self.kept_runs]
-        self.kept[self.kept_runs : self.kept_runs + len(taken)] = taken
+        taken = horizontal[: self.kept.shape[1] - self.kept_runs]
+        self.kept[:, self.kept_runs : self.kept_runs + len(taken)] = taken.T
         self.kept_runs += len(taken)
 
     def quantiles(self) -> np.ndarray:
         """(quantiles, samples), m."""
-        return np.quantile(self.kept[: self.kept_runs], ENVELOPE_QUANTILES, axis=0, overwrite_input=True)
+        return np.quantile(self.kept[:, : self.kept_runs], ENVELOPE_QUANTILES, axis=1, overwrite_input=True)
 
 
 def _geodetic(truth: trajectory.Truth, errors_n: np.ndarray | None = None) -> dict[str, tuple]:
@@ -268,6 +275,8 @@ def simulate(scenario: Scenario, progress: Progress | None = None, keep_runs: in
       ``source`` attribute says where from, NaN with a ``reason`` where there is none);
     - the metrics as scalar variables; the scenario in the attributes.
     """
+    import xarray as xr  # only simulate labels its results: evaluate and the searches never load it
+
     truth = truth_of(scenario)
     time_s = truth.output_time_s
     kept, parts = [], []

@@ -13,9 +13,9 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from navtrade import __version__, labels
 from navtrade._files import atomic_write
@@ -23,6 +23,9 @@ from navtrade.analysis.metrics import METRICS, STANDARD_ERRORS, RunStats, summar
 from navtrade.config import FUSION_MODELS, Scenario, ScenarioError, parse_value, require_utf8
 from navtrade.experiments import montecarlo as mc
 from navtrade.experiments.engines import metrics_of
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 MAX_GRID_VALUES = 100_000
 MAX_GRID_CELLS = 1_000_000  # each cell holds a validated Scenario (~12 kB): refuse before building
@@ -195,6 +198,8 @@ def lincov_sweep(grid: Grid, progress: Callable[[int], None] | None = None) -> x
 
 def metrics_dataset(grid: Grid, metrics: Sequence[dict], engine: str) -> xr.Dataset:
     """Labelled metrics from one metrics dict per cell."""
+    import xarray as xr  # the critical searches use the cells, not the labelled result
+
     dims = tuple(grid.axes) + ("model",)
     arrays = {name: np.full(grid.shape, np.nan) for name in METRICS + STANDARD_ERRORS}
     for cell, values in zip(grid.cells, metrics):
