@@ -93,10 +93,11 @@ def model_reference(model, mechanization):
 
 def simulate_cost(model, mechanization, runs):
     """Amortized seconds per run of ``simulate`` (as ``navtrade run``): the truth and the
-    gain schedules, shared by all runs, computed by a one-run call first."""
+    gain schedules, shared by all runs, and the compiled loops (the serial build of short
+    chunks and the threaded one; compiled here on an empty numba cache) by a 32-run call first."""
     scenario = navtrade.load_scenario().with_overrides(
         {"fusion.model": model, "ins.mechanization": mechanization, "montecarlo.runs": runs})
-    mc.simulate(scenario.with_overrides({"montecarlo.runs": 1}), keep_runs=1)
+    mc.simulate(scenario.with_overrides({"montecarlo.runs": 32}), keep_runs=1)
     t = time.perf_counter()
     mc.simulate(scenario, keep_runs=1)
     return (time.perf_counter() - t) / runs
