@@ -17,13 +17,15 @@ Every estimate is a count of units of work priced by ``plan.UNIT_COST_S``. Calib
 ``python bench/bench_estimate.py --calibrate [--repeat N]`` measures every case (each N
 times, default 3, keeping its least CPU time: other processes only ever add to it), fits
 one factor per unit (least squares on CPU/estimate - 1 over the cases, each factor pulled
-towards their common value, so a unit no case exercises moves with the others) and prints
+towards their common value, so a unit no case exercises moves with the others, and kept
+within 10x of the old table) and prints
 the new table, to paste into ``plan.py``, with the ratio each case would then have: exact
 for ``run`` and ``critical`` (their work does not depend on the table); the table can move a
 sweep's chunk layout, so rerun the sweeps to confirm (``bench_estimate.py sweep``).
 
-Usage: ``python bench/bench_estimate.py [--repeat N] [--jobs N] [--calibrate] [CASE-SUBSTRING ...]``
-(``--jobs``: cases measured side by side, each still alone in its process).
+Usage: ``python bench/bench_estimate.py [--repeat N] [--jobs N] [--calibrate] [--save FILE.json] [CASE-SUBSTRING ...]``
+(``--jobs``: cases measured side by side, each still alone in its process; ``--save``: every
+case's measurement and units of work).
 """
 
 import json
@@ -157,11 +159,13 @@ def measure(name: str, repeat: int) -> dict | None:
     return best
 
 
-def calibrate(results: list[dict], pull: float = 0.1) -> dict[str, float]:
+def calibrate(results: list[dict], pull: float = 0.1, within: float = 10.0) -> dict[str, float]:
     """New ``plan.UNIT_COST_S``: one factor per unit, least squares on CPU/estimate - 1 over
-    the cases, with ``pull`` (f_unit - f_common) rows that tie units few cases exercise to the rest."""
+    the cases, with ``pull`` (f_unit - f_common) rows that tie units few cases exercise to the
+    rest, each factor ``within`` 10x of 1 (a unit the cases cannot tell from another keeps a
+    plausible cost instead of 0)."""
     import numpy as np
-    from scipy.optimize import nnls
+    from scipy.optimize import lsq_linear
 
     from navtrade.experiments.plan import UNIT_COST_S
 
@@ -169,11 +173,12 @@ def calibrate(results: list[dict], pull: float = 0.1) -> dict[str, float]:
     rows = [[UNIT_COST_S[u] * r["units"].get(u, 0.0) / max(r["cpu_s"], 1e-3) for u in units] + [0.0] for r in results]
     rows += [[pull * (j == k) for j in range(len(units))] + [-pull] for k in range(len(units))]
     target = [1.0] * len(results) + [0.0] * len(units)
-    factors, _ = nnls(np.array(rows), np.array(target))
+    bounds = ([1 / within] * len(units) + [0.0], [within] * len(units) + [np.inf])
+    factors = lsq_linear(np.array(rows), np.array(target), bounds=bounds).x
     return {u: float(f"{UNIT_COST_S[u] * f:.2g}") for u, f in zip(units, factors[:-1])}
 
 
-def main(selected: list[str], repeat: int = 1, fit: bool = False, jobs: int = 1) -> None:
+def main(selected: list[str], repeat: int = 1, fit: bool = False, jobs: int = 1, save: str | None = None) -> None:
     print(f"{os.cpu_count()} CPUs, load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(f"{'case':40} {'work':>30} {'est s':>7} {'cpu s':>7} {'cpu/est':>7}")
     names = [name for name in CASES if not selected or any(s in name for s in selected)]
@@ -192,6 +197,9 @@ def main(selected: list[str], repeat: int = 1, fit: bool = False, jobs: int = 1)
     ratios = [r["measured_over_estimate"] for r in results]
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}; "
           f"cpu/est from {min(ratios, default=float('nan')):.2f} to {max(ratios, default=float('nan')):.2f} (promised: 0.5-2)")
+    if save:
+        with open(save, "w") as file:
+            json.dump(results, file, indent=1)
     if fit and results:
         costs = calibrate(results)
         print("UNIT_COST_S = {  # the values to paste into src/navtrade/experiments/plan.py")
@@ -212,6 +220,7 @@ if __name__ == "__main__":
         def option(flag: str, default: int) -> int:
             return int(args[args.index(flag) + 1]) if flag in args else default
 
-        valued = ("--repeat", "--jobs")
+        valued = ("--repeat", "--jobs", "--save")
         names = [a for i, a in enumerate(args) if a not in valued + ("--calibrate",) and (i == 0 or args[i - 1] not in valued)]
-        main(names, option("--repeat", 3 if "--calibrate" in args else 1), "--calibrate" in args, option("--jobs", 1))
+        main(names, option("--repeat", 3 if "--calibrate" in args else 1), "--calibrate" in args, option("--jobs", 1),
+             args[args.index("--save") + 1] if "--save" in args else None)

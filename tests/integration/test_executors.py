@@ -57,7 +57,7 @@ def test_chunk_size_follows_the_cost_model():
     costs = [c.cost_s for c in chunks]
     assert max(costs) <= 2 * plan.TARGET_CHUNK_S  # the first chunk of a run range also pays its INS
     assert np.median(costs) >= plan.TARGET_CHUNK_S / 3  # seconds, not milliseconds
-    assert 5 < plan.estimate_s(chunks) < 60  # 250 INS runs at ~11 ms + 20 000 run-cells at ~0.5 ms
+    assert 2 < plan.estimate_s(chunks) < 60  # 250 INS runs at ~2 ms + 20 000 run-cells at ~0.2 ms (plan.UNIT_COST_S)
 
 
 @pytest.mark.parametrize("target_s", [0.002, 2.0])

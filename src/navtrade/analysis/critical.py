@@ -56,8 +56,10 @@ def evaluation_work(scenario: Scenario, key: str, models: int = 1, ins_once: boo
     ins, fusion = plan.run_work(scenario)
     runs = scenario.montecarlo.runs
     calls = plan.calls_work(scenario)
-    # the calls (INS walks, or an ESKF's updates) go with the INS, or with the fusion for an ESKF
-    ins, each = (ins * runs + calls, fusion * runs) if ins else (ins, fusion * runs + calls)
+    # the calls (INS walks, or an ESKF's updates) go with the INS (and the VO stage, cached
+    # with it), or with the fusion for an ESKF
+    stage = plan.vo_stage_work(scenario) * runs
+    ins, each = (ins * runs + calls + stage, fusion * runs) if ins else (ins, fusion * runs + calls)
     if key.startswith("imu."):
         return plan.fixed_work([scenario]), each + ins * (1 / models)
     samples = scenario.trajectory.duration_s / scenario.trajectory.step_s + 1

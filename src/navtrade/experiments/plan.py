@@ -31,27 +31,30 @@ CONFIRM_ABOVE_CELLS = 100_000  # ... and so does one above this many cells (chec
 # benchmark case in a fresh process, fits this table and prints it to paste here
 # (docs/scale-out.md, "Calibration").
 UNIT_COST_S = {
-    "ins_run_imu_sample": 3.4e-7,  # free INS, per run and IMU sample
+    "ins_run_imu_sample": 1.6e-7,  # free INS, per run and IMU sample
     # each free-INS call (one per chunk) walks the whole truth flight once whatever its runs:
     # with one run per chunk it is about the INS of that run (the 3-37x under-estimate)
-    "ins_call_imu_sample": 3e-7,
+    "ins_call_imu_sample": 4.6e-7,
     # one run's random stream (a SeedSequence child and a Generator), whatever the flight:
     # it dominates short flights
     "stream_run": 1.5e-5,
-    "fusion_run_sample:mems": 3e-9,  # per run and output sample, by model
-    "fusion_run_sample:mems+sm": 4.5e-8,
-    "fusion_run_sample:vn+mems+sm": 5e-8,
-    "eskf_run_imu_sample": 4.4e-7,  # ESKF propagation, per run and IMU sample
+    "fusion_run_sample:mems": 2.1e-9,  # per run and output sample, by model
+    "fusion_run_sample:mems+sm": 3e-8,
+    "fusion_run_sample:vn+mems+sm": 2e-9,
+    # the VO stage (filter 1 of vn+mems+sm), per run and output sample, shared by the cells
+    # of a chunk with the same VO settings (cached with the INS)
+    "vo_stage_run_sample": 1.5e-8,
+    "eskf_run_imu_sample": 4.6e-7,  # ESKF propagation, per run and IMU sample
     "eskf_run_event": 4.6e-6,  # ESKF update, per run and event (a VO epoch or an SM fix)
-    "eskf_call_event": 2.5e-4,  # an event's vectorized update, per ESKF call (chunk of runs)
-    "cell": 1e-4,  # per cell and chunk (set-up, statistics)
-    "chunk": 2e-3,  # per chunk whatever its size (set-up, statistics, the store's part)
+    "eskf_call_event": 2.5e-5,  # an event's vectorized update, per ESKF call (chunk of runs)
+    "cell": 1e-5,  # per cell and chunk (set-up, statistics)
+    "chunk": 3.3e-3,  # per chunk whatever its size (set-up, statistics, the store's part)
     # fixed costs, once per process (cached; see fixed_work):
-    "filter_setup": 6e-3,  # Van Loan discretization of one filter (scipy expm)
-    "filter_epoch": 4e-5,  # one covariance update of a gain sequence
-    "eskf_pass_imu_sample": 5.5e-5,  # the ESKF covariance pass, per IMU sample
-    "eskf_pass_event": 4e-5,  # ... and per event
-    "truth_imu_sample": 2e-6,
+    "filter_setup": 6e-4,  # Van Loan discretization of one filter (scipy expm)
+    "filter_epoch": 1.1e-5,  # one covariance update of a gain sequence
+    "eskf_pass_imu_sample": 4.4e-5,  # the ESKF covariance pass, per IMU sample
+    "eskf_pass_event": 2.9e-5,  # ... and per event
+    "truth_imu_sample": 2.6e-6,
 }
 STREAMS_PER_RUN = {"mems": 0, "mems+sm": 1, "vn+mems+sm": 3, "eskf": 3}  # SM; VO, baro and SM
 # A batch's filters must fit the gain-sequence cache (fusion.linear.gain_sequence, 256
@@ -124,16 +127,27 @@ def call_work(scenario: Scenario) -> Work:
     return Work(ins_call_imu_sample=scenario.trajectory.duration_s * scenario.imu.rate_hz)
 
 
+def vo_stage_work(scenario: Scenario) -> Work:
+    """The VO stage of one run of a ``vn+mems+sm`` cell (none for the other models)."""
+    if scenario.fusion.model != "vn+mems+sm":
+        return Work()
+    return Work(vo_stage_run_sample=scenario.trajectory.duration_s / scenario.trajectory.step_s)
+
+
 CellWork = tuple[Scenario, Work, Work]
 """A cell's scenario and the (free-INS, fusion) work of one of its runs (:func:`run_work`)."""
 
 
 def _chunk_work(cells: Sequence[CellWork], runs: int) -> Work:
-    """A chunk: ``runs`` runs of each cell's fusion and of the INS they share (one INS call),
-    one call per ESKF cell, the cells' and the chunk's overhead."""
+    """A chunk: ``runs`` runs of each cell's fusion, of the INS they share (one INS call) and
+    of each VO setting's VO stage, one call per ESKF cell, the cells' and the chunk's overhead."""
     work = Work(cell=len(cells), chunk=1)
+    vo_stages = {}
     for scenario, _, fusion in cells:
         work = work + fusion * runs + (call_work(scenario) if scenario.fusion.model == "eskf" else Work())
+        vo_stages[scenario.vo, scenario.baro, scenario.fusion] = vo_stage_work(scenario)
+    for stage in vo_stages.values():
+        work = work + stage * runs
     with_ins = [(scenario, ins) for scenario, ins, _ in cells if ins]
     return work + with_ins[0][1] * runs + call_work(with_ins[0][0]) if with_ins else work
 
@@ -272,7 +286,7 @@ def scenario_work(scenario: Scenario, runs: int | None = None) -> Work:
     """The work of ``runs`` (default ``montecarlo.runs``) runs of one scenario."""
     runs = scenario.montecarlo.runs if runs is None else runs
     ins, fusion = run_work(scenario)
-    return (ins + fusion) * runs + calls_work(scenario, runs) + fixed_work([scenario])
+    return (ins + fusion + vo_stage_work(scenario)) * runs + calls_work(scenario, runs) + fixed_work([scenario])
 
 
 def scenario_cost_s(scenario: Scenario, runs: int | None = None) -> float:
