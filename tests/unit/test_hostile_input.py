@@ -262,7 +262,7 @@ def test_cli_bad_vary_exits_2_one_line(tmp_path, vary):
 
 
 def test_cli_expensive_grid_asks_for_yes(tmp_path):
-    result = _cli("sweep", "--vary", "sm.interval_s=10:400:10", "--model", "vn+mems+sm", "--runs", "100000",
+    result = _cli("sweep", "--vary", "sm.interval_s=10:400:10", "--model", "vn+mems+sm", "--runs", "1000000",
                   "--out", str(tmp_path / "x.nc"))
     assert result.returncode == 2
     lines = [line for line in result.stderr.splitlines() if line.strip()]

@@ -40,7 +40,9 @@ UNIT_COST_S = {
     "stream_run": 1.5e-5,
     "fusion_run_sample:mems": 2.1e-9,  # per run and output sample, by model
     "fusion_run_sample:mems+sm": 3e-8,
-    "fusion_run_sample:vn+mems+sm": 2e-9,
+    # its SM stage is a filter pass like mems+sm's: the fit (which no case separates from the
+    # VO stage, 2e-9) set by hand to mems+sm's (the sweep of 40 vn+mems+sm cells x 1e5 runs)
+    "fusion_run_sample:vn+mems+sm": 3e-8,
     # the VO stage (filter 1 of vn+mems+sm), per run and output sample, shared by the cells
     # of a chunk with the same VO settings (cached with the INS)
     "vo_stage_run_sample": 1.5e-8,
