@@ -56,7 +56,7 @@ UNIT_COST_S = {
     "filter_epoch": 1.1e-5,  # one covariance update of a gain sequence
     "eskf_pass_imu_sample": 4.4e-5,  # the ESKF covariance pass, per IMU sample
     "eskf_pass_event": 2.9e-5,  # ... and per event
-    "truth_imu_sample": 2.6e-6,
+    "truth_imu_sample": 6e-6,  # the paper flight's truth in a fresh process: 0.03-0.09 s CPU (its first attitude chain)
 }
 STREAMS_PER_RUN = {"mems": 0, "mems+sm": 1, "vn+mems+sm": 3, "eskf": 3}  # SM; VO, baro and SM
 # A batch's filters must fit the gain-sequence cache (fusion.linear.gain_sequence, 256
