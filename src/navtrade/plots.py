@@ -133,10 +133,10 @@ def critical_accuracy(results: list[dict], ax=None):
         lo = [r["critical_accuracy_m"] - (r["ci_low"] if r["ci_low"] is not None else r["critical_accuracy_m"]) for r in rows]
         hi = [(r["ci_high"] if r["ci_high"] is not None else r["critical_accuracy_m"]) - r["critical_accuracy_m"] for r in rows]
         ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label=f"mean error {target:g} m")
-    ax.set_xlabel("SM time (interval) [s]")
+    ax.set_xlabel(labels.axis_label("sm.interval_s"))
     ax.set_ylabel("critical SM accuracy [m]")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _legend_or_none_found(ax)
     return fig
 
 
