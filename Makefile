@@ -20,8 +20,9 @@ $(VENV)/.all: pyproject.toml | $(BIN)/python
 demo: $(VENV)/.core
 	$(BIN)/navtrade reproduce --quick --out out
 
+# one pytest-xdist worker per core, each test file on one worker (README, development)
 test: $(VENV)/.all
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 bench: $(VENV)/.all
 	$(BIN)/python bench/run_all.py

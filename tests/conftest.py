@@ -1,3 +1,7 @@
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -42,3 +46,16 @@ PAPER_PATH = [  # the paper's seven phases as path phases (banked turns, the sam
     {"duration_s": 90.0, "turn_rate_dps": -1.0},
     {"duration_s": 200.0, "turn_rate_dps": 0.0},
 ]
+
+
+def pytest_sessionstart(session):
+    """Under pytest-xdist, fill the numba disk cache in the controller before the workers start
+    (tests/warm_numba.py; README, development): on a fresh clone each worker would otherwise
+    compile the same kernels at the same time."""
+    config = session.config
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return  # a worker, or a run without workers: kernels compile on first use as usual
+    warm = subprocess.run([sys.executable, str(Path(__file__).with_name("warm_numba.py"))],
+                          capture_output=True, text=True)
+    if warm.returncode != 0:
+        raise pytest.UsageError(f"tests/warm_numba.py failed (exit {warm.returncode}):\n{warm.stderr}")
