@@ -46,9 +46,10 @@ below 1e-29 of the sum, far under rounding, and the step needs no square root, s
 
 
 @njit(cache=True, inline="always")
-def _rotation(x, y, z, out):
-    """``out = exp([(x, y, z) x])`` through the unit quaternion, as scipy's
-    ``Rotation.from_rotvec(...).as_matrix()`` computes it (the truth's primitive), to rounding."""
+def rotation_matrix(x, y, z):
+    """``exp([(x, y, z) x])`` through the unit quaternion, as scipy's
+    ``Rotation.from_rotvec(...).as_matrix()`` computes it (the truth's primitive), to rounding;
+    a row-major 9-tuple (held in registers: a 3x3 array costs a third more a step)."""
     angle2 = x * x + y * y + z * z
     if angle2 <= _SERIES_ANGLE2_RAD2:
         a4 = angle2 * angle2
@@ -61,21 +62,58 @@ def _rotation(x, y, z, out):
     qx, qy, qz = scale * x, scale * y, scale * z
     x2, y2, z2, w2 = qx * qx, qy * qy, qz * qz, qw * qw
     xy, zw, xz, yw, yz, xw = qx * qy, qz * qw, qx * qz, qy * qw, qy * qz, qx * qw
-    out[0, 0], out[0, 1], out[0, 2] = x2 - y2 - z2 + w2, 2.0 * (xy - zw), 2.0 * (xz + yw)
-    out[1, 0], out[1, 1], out[1, 2] = 2.0 * (xy + zw), -x2 + y2 - z2 + w2, 2.0 * (yz - xw)
-    out[2, 0], out[2, 1], out[2, 2] = 2.0 * (xz - yw), 2.0 * (yz + xw), -x2 - y2 + z2 + w2
+    return (x2 - y2 - z2 + w2, 2.0 * (xy - zw), 2.0 * (xz + yw),
+            2.0 * (xy + zw), -x2 + y2 - z2 + w2, 2.0 * (yz - xw),
+            2.0 * (xz - yw), 2.0 * (yz + xw), -x2 - y2 + z2 + w2)
+
+
+@njit(cache=True, inline="always")
+def _rotation(x, y, z, out):
+    """:func:`rotation_matrix` into the 3x3 array ``out``."""
+    _unpack(rotation_matrix(x, y, z), out)
+
+
+@njit(cache=True, inline="always")
+def _product(A, B):
+    """``A @ B`` of 3x3 matrices held as row-major 9-tuples, each entry summed in order."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = A
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = B
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22,
+            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22)
+
+
+@njit(cache=True, inline="always")
+def _apply(A, x):
+    """``A @ x`` of a 9-tuple matrix and a 3-tuple vector."""
+    return (A[0] * x[0] + A[1] * x[1] + A[2] * x[2], A[3] * x[0] + A[4] * x[1] + A[5] * x[2],
+            A[6] * x[0] + A[7] * x[1] + A[8] * x[2])
+
+
+@njit(cache=True, inline="always")
+def _pack(A):
+    """A 3x3 array as a row-major 9-tuple."""
+    return A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2]
+
+
+@njit(cache=True, inline="always")
+def _unpack(A, out):
+    """A 9-tuple into the 3x3 array ``out``."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[3 * i + j]
 
 
 @njit(cache=True, inline="always")
 def _matmul(A, B, out):
-    """``out = A @ B`` for 3x3 matrices (out must not alias A or B)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    """``out = A @ B`` for 3x3 arrays (out may alias A or B: the product is formed first)."""
+    _unpack(_product(_pack(A), _pack(B)), out)
 
 
 @njit(cache=True, inline="always")
 def _store(C, velocity, velocity_n, position, r, j, C_out, velocity_out, velocity_n_out, position_out):
+    """Write output sample ``j`` of run ``r``: C a 9-tuple, the vectors 3-tuples (the
+    attitude and velocities only where ``C_out`` has samples)."""
     for i in range(3):
         position_out[r, j, i] = position[i]
     if C_out.shape[1] > 0:
@@ -83,7 +121,7 @@ def _store(C, velocity, velocity_n, position, r, j, C_out, velocity_out, velocit
             velocity_out[r, j, i] = velocity[i]
             velocity_n_out[r, j, i] = velocity_n[i]
             for m in range(3):
-                C_out[r, j, i, m] = C[i, m]
+                C_out[r, j, i, m] = C[3 * i + m]
 
 
 @njit(cache=True, inline="always")
@@ -93,121 +131,144 @@ def _outputs(runs, out, attitude):
 
 
 @njit(cache=True, inline="always")
-def kinematic_step(C, C_next, step, v_b, v_n, p, dtheta, dv, step_s):
-    """One step of :func:`kinematic` on the increments dtheta, dv (3,): ``C_next``, ``v_b``,
-    ``v_n``, ``p`` updated (``step`` is scratch); the caller makes ``C_next`` its C."""
-    _rotation(dtheta[0], dtheta[1], dtheta[2], step)
-    _matmul(C, step, C_next)
-    for i in range(3):
-        v_b[i] += dv[i]
-    for i in range(3):
-        v_next = C_next[i, 0] * v_b[0] + C_next[i, 1] * v_b[1] + C_next[i, 2] * v_b[2]
-        p[i] += 0.5 * step_s * (v_n[i] + v_next)
-        v_n[i] = v_next
+def kinematic_step(C, v_b, v_n, p, dtheta, dv, step_s):
+    """One step of :func:`kinematic` on the increments dtheta, dv: the next ``C`` (9-tuple),
+    ``v_b``, ``v_n``, ``p`` (3-tuples) from this step's."""
+    C_next = _product(C, rotation_matrix(dtheta[0], dtheta[1], dtheta[2]))
+    v_b = (v_b[0] + dv[0], v_b[1] + dv[1], v_b[2] + dv[2])
+    v_next = _apply(C_next, v_b)
+    half = 0.5 * step_s
+    p = (p[0] + half * (v_n[0] + v_next[0]), p[1] + half * (v_n[1] + v_next[1]), p[2] + half * (v_n[2] + v_next[2]))
+    return C_next, v_b, v_next, p
 
 
 @njit(cache=True, inline="always")
-def local_level_step(C, C_next, step, v, v_next, p, dtheta, dv, step_s):
-    """One step of :func:`local_level` on the increments dtheta, dv (3,): ``C_next``, ``v``,
-    ``p`` updated (``step``, ``v_next`` are scratch); the caller makes ``C_next`` its C."""
-    _rotation(0.5 * dtheta[0], 0.5 * dtheta[1], 0.5 * dtheta[2], step)
-    _matmul(C, step, C_next)  # C_mid
-    for i in range(3):
-        v_next[i] = v[i] + (C_next[i, 0] * dv[0] + C_next[i, 1] * dv[1] + C_next[i, 2] * dv[2])
-    v_next[2] += G0_MPS2 * step_s  # NED gravity (0, 0, g0) over one step, m/s
-    for i in range(3):
-        p[i] += 0.5 * step_s * (v[i] + v_next[i])
-        v[i] = v_next[i]
-    _rotation(dtheta[0], dtheta[1], dtheta[2], step)
-    _matmul(C, step, C_next)
+def local_level_step(C, v, p, dtheta, dv, step_s):
+    """One step of :func:`local_level` on the increments dtheta, dv: the next ``C`` (9-tuple),
+    ``v``, ``p`` (3-tuples) from this step's."""
+    C_mid = _product(C, rotation_matrix(0.5 * dtheta[0], 0.5 * dtheta[1], 0.5 * dtheta[2]))
+    u = _apply(C_mid, dv)
+    v_next = (v[0] + u[0], v[1] + u[1], (v[2] + u[2]) + G0_MPS2 * step_s)  # NED gravity (0, 0, g0) over one step
+    half = 0.5 * step_s
+    p = (p[0] + half * (v[0] + v_next[0]), p[1] + half * (v[1] + v_next[1]), p[2] + half * (v[2] + v_next[2]))
+    return _product(C, rotation_matrix(dtheta[0], dtheta[1], dtheta[2])), v_next, p
+
+
+@njit(cache=True, inline="always")
+def _vector(a):
+    return a[0], a[1], a[2]
+
+
+@njit(cache=True, inline="always")
+def _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v):
+    """The measured increments of run ``r`` at step ``k`` (3-tuples): ideal plus the IMU
+    error model's (``e_theta``, ``e_v`` are scratch)."""
+    sample_error(errors, r, k, 0, delta_theta_b[b, k], gm_state, e_theta)
+    sample_error(errors, r, k, 1, delta_v_b[b, k], gm_state, e_v)
+    return ((delta_theta_b[b, k, 0] + e_theta[0], delta_theta_b[b, k, 1] + e_theta[1], delta_theta_b[b, k, 2] + e_theta[2]),
+            (delta_v_b[b, k, 0] + e_v[0], delta_v_b[b, k, 1] + e_v[1], delta_v_b[b, k, 2] + e_v[2]))
+
+
+@njit(cache=True)
+def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
+    """Run ``r`` of :func:`kinematic` (a function of its own: numba's parallel analysis
+    cannot follow the tuple state through a ``prange`` body)."""
+    C_out, velocity_out, velocity_n_out, position_out = outputs
+    b = r if delta_theta_b.shape[0] > 1 else 0
+    gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
+    C, v_b, p = _pack(C_nb0[r]), _vector(velocity0_b[r]), _vector(position0_n[r])
+    v_n = _vector(C_nb0[r] @ velocity0_b[r])
+    _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out)
+    for k in range(delta_theta_b.shape[1]):
+        dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
+        C, v_b, v_n, p = kinematic_step(C, v_b, v_n, p, dtheta, dv, step_s)
+        if (k + 1) % every == 0:
+            _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out)
 
 
 @njit(cache=True, parallel=True)
 def kinematic(C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
     """The paper's recursion per step k: ``C[k+1] = C[k] exp([dtheta x])``,
     ``v_b[k+1] = v_b[k] + dv_b``, ``v_n = C v_b``, ``p[k+1] = p[k] + h (v_n[k] + v_n[k+1]) / 2``."""
-    runs, steps = C_nb0.shape[0], delta_theta_b.shape[1]
-    out = steps // every + 1
-    C_out, velocity_out, velocity_n_out, position_out = _outputs(runs, out, attitude)
-    for r in prange(runs):
-        b = np.int64(r) if delta_theta_b.shape[0] > 1 else np.int64(0)  # one type: a prange index may be unsigned
-        C, C_next, step = C_nb0[r].copy(), np.empty((3, 3)), np.empty((3, 3))
-        v_b, p = velocity0_b[r].copy(), position0_n[r].copy()
-        gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
-        v_n = C @ v_b
-        _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out)
-        for k in range(steps):
-            dtheta, dv = delta_theta_b[b, k], delta_v_b[b, k]
-            sample_error(errors, r, k, 0, dtheta, gm_state, e_theta)
-            sample_error(errors, r, k, 1, dv, gm_state, e_v)
-            for i in range(3):
-                e_theta[i] = dtheta[i] + e_theta[i]
-                e_v[i] = dv[i] + e_v[i]
-            kinematic_step(C, C_next, step, v_b, v_n, p, e_theta, e_v, step_s)
-            C, C_next = C_next, C
-            if (k + 1) % every == 0:
-                _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out)
-    return C_out, velocity_out, velocity_n_out, position_out
+    outputs = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
+    for r in prange(C_nb0.shape[0]):
+        _kinematic_run(np.int64(r), C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
+                       outputs)
+    return outputs
+
+
+@njit(cache=True)
+def _local_level_run(r, C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
+    """Run ``r`` of :func:`local_level`."""
+    C_out, velocity_out, _, position_out = outputs
+    b = r if delta_theta_b.shape[0] > 1 else 0
+    gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
+    C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0_n[r])
+    _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
+    for k in range(delta_theta_b.shape[1]):
+        dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
+        C, v, p = local_level_step(C, v, p, dtheta, dv, step_s)
+        if (k + 1) % every == 0:
+            _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
 
 
 @njit(cache=True, parallel=True)
 def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
     """Flat-earth specific-force strapdown per step k: ``v[k+1] = v[k] + C_mid dv_b + g h``
     with ``C_mid = C[k] exp([dtheta / 2 x])``, the trapezoid position, ``C[k+1] = C[k] exp([dtheta x])``."""
-    runs, steps = C_nb0.shape[0], delta_theta_b.shape[1]
-    out = steps // every + 1
-    C_out, velocity_out, _, position_out = _outputs(runs, out, attitude)
-    for r in prange(runs):
-        b = np.int64(r) if delta_theta_b.shape[0] > 1 else np.int64(0)  # one type: a prange index may be unsigned
-        C, C_next, step = C_nb0[r].copy(), np.empty((3, 3)), np.empty((3, 3))
-        v, p = velocity0_n[r].copy(), position0_n[r].copy()
-        gm_state, dtheta, dv, v_next = np.zeros((2, 3)), np.empty(3), np.empty(3), np.empty(3)
-        _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
-        for k in range(steps):
-            sample_error(errors, r, k, 0, delta_theta_b[b, k], gm_state, dtheta)
-            sample_error(errors, r, k, 1, delta_v_b[b, k], gm_state, dv)
-            for i in range(3):
-                dtheta[i] = delta_theta_b[b, k, i] + dtheta[i]
-                dv[i] = delta_v_b[b, k, i] + dv[i]
-            local_level_step(C, C_next, step, v, v_next, p, dtheta, dv, step_s)
-            C, C_next = C_next, C
-            if (k + 1) % every == 0:
-                _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
-    return C_out, velocity_out, velocity_out, position_out
+    C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
+    outputs = C_out, velocity_out, velocity_out, position_out  # one velocity: NED
+    for r in prange(C_nb0.shape[0]):
+        _local_level_run(np.int64(r), C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
+                         outputs)
+    return outputs
 
 
 @njit(cache=True, inline="always")
-def _cross_columns(zeta_n, zeta_e, zeta_d, A, out):
-    """``out = [zeta x] A`` for a 3x3 matrix A (out must not alias A)."""
-    for j in range(3):
-        out[0, j] = zeta_e * A[2, j] - zeta_d * A[1, j]
-        out[1, j] = zeta_d * A[0, j] - zeta_n * A[2, j]
-        out[2, j] = zeta_n * A[1, j] - zeta_e * A[0, j]
+def _cross_columns(zeta_n, zeta_e, zeta_d, A):
+    """``[zeta x] A`` for a 9-tuple matrix A."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = A
+    return (zeta_e * a20 - zeta_d * a10, zeta_e * a21 - zeta_d * a11, zeta_e * a22 - zeta_d * a12,
+            zeta_d * a00 - zeta_n * a20, zeta_d * a01 - zeta_n * a21, zeta_d * a02 - zeta_n * a22,
+            zeta_n * a10 - zeta_e * a00, zeta_n * a11 - zeta_e * a01, zeta_n * a12 - zeta_e * a02)
 
 
 @njit(cache=True, inline="always")
-def wgs84_step(C, C_next, step, SC, SSC, C_frame, v, v_next, u, p, sigma, dv, h):
-    """One step of :func:`wgs84` on the corrected increments sigma, dv (3,): ``C_next``, ``v``,
-    ``p`` updated (the others are scratch); the caller makes ``C_next`` its C."""
+def _frame_rotated(C, SC, SSC):
+    """``C - [zeta x] C + [zeta x]^2 C / 2`` from C, SC = [zeta x] C and SSC = [zeta x] SC (9-tuples)."""
+    return (C[0] - SC[0] + 0.5 * SSC[0], C[1] - SC[1] + 0.5 * SSC[1], C[2] - SC[2] + 0.5 * SSC[2],
+            C[3] - SC[3] + 0.5 * SSC[3], C[4] - SC[4] + 0.5 * SSC[4], C[5] - SC[5] + 0.5 * SSC[5],
+            C[6] - SC[6] + 0.5 * SSC[6], C[7] - SC[7] + 0.5 * SSC[7], C[8] - SC[8] + 0.5 * SSC[8])
+
+
+@njit(cache=True, inline="always")
+def wgs84_step(C, v, p, sigma, dv, h):
+    """One step of :func:`wgs84` on the corrected increments sigma, dv: the next ``C``
+    (9-tuple), ``v`` and ``p`` (3-tuples) from this step's."""
     zn, ze, zd, drift_n, drift_e, drift_d, north_scale, east_scale = earth.strapdown_step_terms(
         p[0], p[2], v[0], v[1], v[2], h)
-    for i in range(3):
-        u[i] = C[i, 0] * dv[0] + C[i, 1] * dv[1] + C[i, 2] * dv[2]
-    v_next[0] = v[0] + u[0] - 0.5 * (ze * u[2] - zd * u[1]) + drift_n
-    v_next[1] = v[1] + u[1] - 0.5 * (zd * u[0] - zn * u[2]) + drift_e
-    v_next[2] = v[2] + u[2] - 0.5 * (zn * u[1] - ze * u[0]) + drift_d
-    p[0] += 0.5 * h * (v[0] + v_next[0]) * north_scale
-    p[1] += 0.5 * h * (v[1] + v_next[1]) * east_scale
-    p[2] -= 0.5 * h * (v[2] + v_next[2])
-    for i in range(3):
-        v[i] = v_next[i]
-    _cross_columns(zn, ze, zd, C, SC)
-    _cross_columns(zn, ze, zd, SC, SSC)
-    for i in range(3):
-        for j in range(3):
-            C_frame[i, j] = C[i, j] - SC[i, j] + 0.5 * SSC[i, j]
-    _rotation(sigma[0], sigma[1], sigma[2], step)
-    _matmul(C_frame, step, C_next)
+    u = _apply(C, dv)
+    v_next = (v[0] + u[0] - 0.5 * (ze * u[2] - zd * u[1]) + drift_n,
+              v[1] + u[1] - 0.5 * (zd * u[0] - zn * u[2]) + drift_e,
+              v[2] + u[2] - 0.5 * (zn * u[1] - ze * u[0]) + drift_d)
+    p = (p[0] + 0.5 * h * (v[0] + v_next[0]) * north_scale,
+         p[1] + 0.5 * h * (v[1] + v_next[1]) * east_scale,
+         p[2] - 0.5 * h * (v[2] + v_next[2]))
+    SC = _cross_columns(zn, ze, zd, C)
+    C_frame = _frame_rotated(C, SC, _cross_columns(zn, ze, zd, SC))
+    return _product(C_frame, rotation_matrix(sigma[0], sigma[1], sigma[2])), v_next, p
+
+
+@njit(cache=True)
+def _wgs84_run(r, C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every, outputs):
+    """Run ``r`` of :func:`wgs84`."""
+    C_out, velocity_out, _, position_out = outputs
+    C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0[r])
+    _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
+    for k in range(sigma_b.shape[1]):
+        C, v, p = wgs84_step(C, v, p, _vector(sigma_b[r, k]), _vector(dv_b[r, k]), step_s)
+        if (k + 1) % every == 0:
+            _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
 
 
 @njit(cache=True, parallel=True)
@@ -220,23 +281,11 @@ def wgs84(C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every):
         C[k+1] = (I - [zeta x] + [zeta x]^2 / 2) C[k] exp([sigma x])
 
     (:class:`navtrade.mechanization.Wgs84`; positions are latitude, longitude, height)."""
-    runs, steps = sigma_b.shape[0], sigma_b.shape[1]
-    out = steps // every + 1
-    C_out, velocity_out = np.empty((runs, out, 3, 3)), np.empty((runs, out, 3))
-    position_out = np.empty((runs, out, 3))
-    h = step_s
-    for r in prange(runs):
-        C, C_next, step = C_nb0[r].copy(), np.empty((3, 3)), np.empty((3, 3))
-        SC, SSC, C_frame = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
-        v, p = velocity0_n[r].copy(), position0[r].copy()
-        u, v_next = np.empty(3), np.empty(3)
-        _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
-        for k in range(steps):
-            wgs84_step(C, C_next, step, SC, SSC, C_frame, v, v_next, u, p, sigma_b[r, k], dv_b[r, k], h)
-            C, C_next = C_next, C
-            if (k + 1) % every == 0:
-                _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
-    return C_out, velocity_out, velocity_out, position_out
+    C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], sigma_b.shape[1] // every + 1, True)
+    outputs = C_out, velocity_out, velocity_out, position_out
+    for r in prange(C_nb0.shape[0]):
+        _wgs84_run(np.int64(r), C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every, outputs)
+    return outputs
 
 
 def _serial(loop):

@@ -32,3 +32,25 @@ def test_a_nan_error_makes_its_run_statistics_nan():
     stats = RunStats.from_errors(errors_n)
     assert np.isnan(stats.mean_norm[1]) and np.isnan(stats.max_norm[1])
     assert np.isfinite(stats.mean_norm[[0, 2]]).all() and stats.max_norm[0] == np.sqrt(2.0)
+
+
+def test_envelope_equals_numpy_bit_for_bit(monkeypatch):
+    """The compiled per-time pass (montecarlo._Envelope) against its numpy formulation, over
+    chunks of unequal size and a quantile store that fills up part-way through a chunk."""
+    from navtrade.experiments import montecarlo as mc
+
+    rng = np.random.default_rng(3)
+    chunks = [rng.normal(size=(runs, 1001, 3)) * 10.0 ** rng.uniform(-2, 4, size=(runs, 1001, 3)) for runs in (7, 5, 9)]
+    monkeypatch.setattr(mc, "ENVELOPE_BYTES", 4 * 1001 * 10)  # room for 10 of the 21 runs
+    envelope = mc._Envelope(1001, 21)
+    horizontal_sum, abs_sum = np.zeros(1001), np.zeros((1001, 3))
+    for errors_n in chunks:
+        envelope.add(errors_n)
+        horizontal_sum += np.hypot(errors_n[..., 0], errors_n[..., 1]).sum(axis=0)
+        abs_sum += np.abs(errors_n).sum(axis=0)
+    kept = np.hypot(*np.concatenate(chunks)[:10, :, :2].transpose(2, 0, 1)).astype(np.float32)
+    # the same operations in the same order: exact
+    np.testing.assert_array_equal(envelope.sum_m, horizontal_sum)
+    np.testing.assert_array_equal(envelope.abs_sum_n, abs_sum)
+    assert envelope.count == 21 and envelope.kept_runs == 10
+    np.testing.assert_array_equal(envelope.quantiles(), np.quantile(kept.T, mc.ENVELOPE_QUANTILES, axis=1))

@@ -77,3 +77,12 @@ def test_increment_statistics_are_the_moments_of_the_increment_errors():
         assert abs(errors.mean() - mean) < 5 * sd / np.sqrt(n)
         assert abs(errors.var() / sd**2 - 1) < 5 * np.sqrt(2 / n)
         assert psd * h == pytest.approx(sd**2, rel=1e-12)  # the same variance as a density
+
+
+def test_threaded_draws_equal_each_run_generator_alone():
+    """A fill large enough for the draw threads equals each run's generator drawn on its own."""
+    runs = [3, 0, 11, 5, 8]
+    out = np.empty((len(runs), 3 * noise._THREADED_DRAWS // len(runs)))
+    noise.fill(4, "gyro_white", runs, out, kind="normal")
+    for i, r in enumerate(runs):
+        np.testing.assert_array_equal(out[i], noise.generator(4, "gyro_white", r).standard_normal(out.shape[1]))

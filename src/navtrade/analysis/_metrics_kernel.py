@@ -70,7 +70,7 @@ def _pairwise_sum(a):
     return sums[0]
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def run_stats(errors_n):
     """(runs, 6) per-run mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e|
     of horizontal errors ``errors_n[..., :2]`` (runs, samples, >= 2), m."""
@@ -96,3 +96,36 @@ def run_stats(errors_n):
         out[r, 4] = largest
         out[r, 5] = norm[samples - 1]
     return out
+
+
+@njit(cache=True, parallel=True)
+def envelope_add(errors_n, horizontal_sum_m, abs_sum_n, kept, column):
+    """Add a chunk of position errors ``errors_n`` (runs, samples, 3), m, NED, to the
+    per-time sums over runs: ``horizontal_sum_m`` (samples,) of the horizontal error
+    ``hypot(e_x, e_y)`` and ``abs_sum_n`` (samples, 3) of ``|e|``; write the horizontal
+    errors of the first runs that fit into ``kept[:, column:]`` (samples, kept runs, float32).
+
+    Bit for bit the numpy of ``montecarlo._Envelope``: ``x.sum(axis=0)`` over the chunk's
+    runs adds them in order, and that chunk sum is added to the running total.
+    """
+    runs, samples = errors_n.shape[0], errors_n.shape[1]
+    taken = min(runs, kept.shape[1] - column)
+    for s in prange(samples):
+        h = np.hypot(errors_n[0, s, 0], errors_n[0, s, 1])
+        a0, a1, a2 = abs(errors_n[0, s, 0]), abs(errors_n[0, s, 1]), abs(errors_n[0, s, 2])
+        if taken > 0:
+            kept[s, column] = h
+        for r in range(1, runs):
+            x, y = errors_n[r, s, 0], errors_n[r, s, 1]
+            horizontal = np.hypot(x, y)
+            if r < taken:
+                kept[s, column + r] = horizontal
+            h += horizontal
+            a0 += abs(x)
+            a1 += abs(y)
+            a2 += abs(errors_n[r, s, 2])
+        horizontal_sum_m[s] += h
+        abs_sum_n[s, 0] += a0
+        abs_sum_n[s, 1] += a1
+        abs_sum_n[s, 2] += a2
+    return taken

@@ -7,7 +7,9 @@ attitude matrices per IMU sample); inside a chunk everything is vectorized over 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -210,11 +212,13 @@ ENVELOPE_QUANTILES = (0.05, 0.5, 0.95)
 
 
 class _Envelope:
-    """Per-time horizontal error of all runs: the exact mean over every run and quantiles
-    over the first runs that fit in :data:`ENVELOPE_BYTES`."""
+    """Per-time errors of all runs: the exact mean horizontal and absolute errors over every
+    run and the horizontal quantiles over the first runs that fit in :data:`ENVELOPE_BYTES`
+    (one compiled pass a chunk, :func:`navtrade.analysis._metrics_kernel.envelope_add`)."""
 
     def __init__(self, samples: int, runs: int):
         self.sum_m = np.zeros(samples)
+        self.abs_sum_n = np.zeros((samples, 3))
         self.count = 0
         # (samples, runs): each sample's runs contiguous, so the quantiles partition rows
         # (over columns, strided, they cost ~0.4 ms a run); filled and partitioned in
@@ -223,16 +227,21 @@ class _Envelope:
         self.kept_runs = 0
 
     def add(self, errors_n: np.ndarray) -> None:
-        horizontal = np.hypot(errors_n[..., 0], errors_n[..., 1])
-        self.sum_m += horizontal.sum(axis=0)
-        self.count += len(horizontal)
-        taken = horizontal[: self.kept.shape[1] - self.kept_runs]
-        self.kept[:, self.kept_runs : self.kept_runs + len(taken)] = taken.T
-        self.kept_runs += len(taken)
+        from navtrade.analysis import _metrics_kernel  # numba loads on first use, not at import
+
+        self.kept_runs += _metrics_kernel.envelope_add(np.ascontiguousarray(errors_n, dtype=float), self.sum_m,
+                                                       self.abs_sum_n, self.kept, self.kept_runs)
+        self.count += len(errors_n)
 
     def quantiles(self) -> np.ndarray:
-        """(quantiles, samples), m."""
-        return np.quantile(self.kept[:, : self.kept_runs], ENVELOPE_QUANTILES, axis=1, overwrite_input=True)
+        """(quantiles, samples), m: rows partitioned in place, a block of rows per core
+        (numpy's partition releases the GIL; each row's quantiles are its own)."""
+        rows = self.kept[:, : self.kept_runs]
+        blocks = np.array_split(np.arange(len(rows)), min(os.cpu_count() or 1, len(rows)))
+        with ThreadPoolExecutor(len(blocks)) as pool:
+            parts = pool.map(lambda block: np.quantile(rows[block[0] : block[-1] + 1], ENVELOPE_QUANTILES, axis=1,
+                                                       overwrite_input=True), blocks)
+            return np.concatenate(list(parts), axis=1)
 
 
 def _geodetic(truth: trajectory.Truth, errors_n: np.ndarray | None = None) -> dict[str, tuple]:
@@ -280,13 +289,11 @@ def simulate(scenario: Scenario, progress: Progress | None = None, keep_runs: in
     truth = truth_of(scenario)
     time_s = truth.output_time_s
     kept, parts = [], []
-    abs_sum = np.zeros((len(time_s), 3))
     envelope = _Envelope(len(time_s), scenario.montecarlo.runs)
     keep = scenario.montecarlo.runs if keep_runs is None else keep_runs
     for runs in run_chunks(scenario.montecarlo.runs, chunk_size(scenario)):
         errors = position_errors(scenario, runs, fix_records=fix_records, cached=False)
         parts.append(RunStats.from_errors(errors))
-        abs_sum += np.abs(errors).sum(axis=0)
         envelope.add(errors)
         if runs[0] < keep:
             kept.append(errors[: max(0, keep - runs[0])].copy())  # not a view of the whole chunk
@@ -301,7 +308,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None, keep_runs: in
             "error_n": (("run", "time", "axis"), error_n, ned | {"long_name": "position error (navigation minus truth)"}),
             "truth_n": (("time", "axis"), truth_n, ned | {"long_name": "true position"}),
             "estimate_n": (("run", "time", "axis"), truth_n + error_n, ned | {"long_name": "estimated (navigation) position"}),
-            "mean_abs_error_n": (("time", "axis"), abs_sum / scenario.montecarlo.runs,
+            "mean_abs_error_n": (("time", "axis"), envelope.abs_sum_n / scenario.montecarlo.runs,
                                  ned | {"long_name": "mean absolute position error over all runs"}),
             "horizontal_error_mean": ("time", envelope.sum_m / envelope.count,
                                       {"units": "m", "long_name": "mean horizontal position error over all runs"}),

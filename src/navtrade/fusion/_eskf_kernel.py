@@ -44,7 +44,7 @@ from numba import njit, prange
 
 import navtrade.earth as earth
 from navtrade._strapdown import (  # importing it registers earth's functions with numba
-    _matmul, _rotation, _serial, kinematic_step, local_level_step, wgs84_step)
+    _apply, _matmul, _pack, _rotation, _serial, _unpack, _vector, kinematic_step, local_level_step, wgs84_step)
 from navtrade.sensors._imu_kernel import sample_error
 
 KINEMATIC, LOCAL_LEVEL, WGS84 = 0, 1, 2
@@ -69,10 +69,10 @@ def _position_n(mechanization, p, truth_n, geodetic, sample, out):
 
 
 @njit(cache=True, inline="always")
-def _copy(A, out):
+def _set(x, out):
+    """A 3-tuple into the array ``out``."""
     for i in range(3):
-        for m in range(3):
-            out[i, m] = A[i, m]
+        out[i] = x[i]
 
 
 @njit(cache=True, inline="always")
@@ -87,12 +87,11 @@ def _record(mechanization, p, bias, truth_n, geodetic, sample, r, j, work, error
 
 
 @njit(cache=True, inline="always")
-def _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product):
+def _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation):
     """Remove the estimated errors dx (n,): ``C <- exp([phi x]) C``, the rest subtracted
     (``wgs84``: the NED position error through the radii at the estimate)."""
     _rotation(dx[6], dx[7], dx[8], rotation)
-    _matmul(rotation, C, product)
-    _copy(product, C)
+    _matmul(rotation, C, C)
     for i in range(3):
         v[i] -= dx[3 + i]
     if mechanization == WGS84:
@@ -125,19 +124,19 @@ def _gain(K, y, n, dx):
         dx[i] = s
 
 
-@njit(cache=True, inline="always")
-def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, vectors, matrices):
+@njit(cache=True)
+def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, vectors):
     """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
     held (the Gauss-Markov estimates decaying), recording the output samples inside;
-    ``vectors`` (10, 3) and ``matrices`` (5, 3, 3) are scratch (allocated once per run:
-    a thousand segments' allocations cost more than their arithmetic)."""
+    ``vectors`` (7, 3) are scratch (allocated once per run: a thousand segments' allocations
+    cost more than their arithmetic). The state is held in tuples over the segment and
+    written back to C, v, p at its end (a function of its own, not inlined: numba's parallel
+    analysis cannot follow the tuples through the ``prange`` body of :func:`advance`)."""
     mechanization, delta_theta_b, delta_v_b, h, ratio, truth_n, geodetic, decay_mid, decay_end, has_gm = flight
-    C_next, step, SC, SSC, C_frame = matrices[0], matrices[1], matrices[2], matrices[3], matrices[4]
     e_theta, e_v, theta, dv, sigma = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4]
-    du, v_n, v_next, u, work = vectors[5], vectors[6], vectors[7], vectors[8], vectors[9]
-    if mechanization == KINEMATIC:
-        for i in range(3):
-            v_n[i] = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
+    du, work = vectors[5], vectors[6]
+    C_t, v_t, p_t = _pack(C), _vector(v), _vector(p)
+    v_n_t = _apply(C_t, v_t)  # the kinematic recursion's previous v_n
     for k in range(start, stop):
         sample_error(errors, r, k, 0, delta_theta_b[k], imu_gm, e_theta)
         sample_error(errors, r, k, 1, delta_v_b[k], imu_gm, e_v)
@@ -164,14 +163,16 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
             sigma[i] = sigma[i] - gyro * h
             du[i] = du[i] - accel * h
         if mechanization == KINEMATIC:
-            kinematic_step(C, C_next, step, v, v_n, p, sigma, du, h)
+            C_t, v_t, v_n_t, p_t = kinematic_step(C_t, v_t, v_n_t, p_t, _vector(sigma), _vector(du), h)
         elif mechanization == LOCAL_LEVEL:
-            local_level_step(C, C_next, step, v, v_next, p, sigma, du, h)
+            C_t, v_t, p_t = local_level_step(C_t, v_t, p_t, _vector(sigma), _vector(du), h)
         else:
-            wgs84_step(C, C_next, step, SC, SSC, C_frame, v, v_next, u, p, sigma, du, h)
-        _copy(C_next, C)  # C is the run's state array: no swap
+            C_t, v_t, p_t = wgs84_step(C_t, v_t, p_t, _vector(sigma), _vector(du), h)
         if (k + 1) % ratio == 0 and k + 1 < stop:
-            _record(mechanization, p, bias, truth_n, geodetic, k + 1, r, (k + 1) // ratio, work, error_n, bias_n)
+            _record(mechanization, p_t, bias, truth_n, geodetic, k + 1, r, (k + 1) // ratio, work, error_n, bias_n)
+    _unpack(C_t, C)  # the run's state arrays, corrected in place at the updates
+    _set(v_t, v)
+    _set(p_t, p)
 
 
 @njit(cache=True, parallel=True)
@@ -186,7 +187,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
         # arrays keep LLVM from holding the state in registers (2x slower)
         C, v, p, bias, gm, vo = C_all[r].copy(), v_all[r].copy(), p_all[r].copy(), bias_all[r].copy(), gm_all[r].copy(), vo_all[r].copy()
         imu_gm, previous = imu_gm_all[r].copy(), previous_all[r].copy()
-        rotation, product, vectors, matrices = np.empty((3, 3)), np.empty((3, 3)), np.empty((10, 3)), np.empty((5, 3, 3))
+        rotation, vectors = np.empty((3, 3)), np.empty((7, 3))
         work, dx, y3, y2 = np.empty(3), np.empty(n_states), np.empty(3), np.empty(2)
         if begin == 0 and not resume:
             _record(mechanization, p, bias, truth_n, geodetic, 0, r, 0, work, error_n, bias_n)
@@ -195,7 +196,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
             if not (resume and e == begin):
                 start = ends[e - 1] if e > 0 else 0
                 _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous,
-                           error_n, bias_n, vectors, matrices)
+                           error_n, bias_n, vectors)
                 for i in range(2):  # the VO error follows its drift estimate
                     vo[0, i] = vo[0, i] + vo[1, i] * ((stop - start) * h)
                 if has_gm:
@@ -209,7 +210,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
                     y3[1] = work[1] + vo[0, 1] - z_vo[r, epoch, 1]
                     y3[2] = work[2] - z_vo[r, epoch, 2]
                     _gain(K_vo[epoch], y3, n_states, dx)
-                    _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product)
+                    _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation)
                 if pause and e == end - 1:  # the SM fix comes from Python
                     _position_n(mechanization, p, truth_n, geodetic, stop, predicted_all[r])
                     break
@@ -221,7 +222,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
                 accepted[r, fix] = ok
                 if ok:
                     _gain(K_sm[fix], y2, n_states, dx)
-                    _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation, product)
+                    _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation)
             if stop % ratio == 0:
                 _record(mechanization, p, bias, truth_n, geodetic, stop, r, stop // ratio, work, error_n, bias_n)
         C_all[r, :, :] = C
@@ -238,10 +239,9 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
 def inject(state, mechanization, has_gm, dx):
     """Remove estimated errors dx (runs, n) from every run's state (an update made outside)."""
     C_all, v_all, p_all, bias_all, gm_all, vo_all = state[:6]
-    rotation, product = np.empty((3, 3)), np.empty((3, 3))
+    rotation = np.empty((3, 3))
     for r in range(C_all.shape[0]):
-        _inject(mechanization, dx[r], has_gm, C_all[r], v_all[r], p_all[r], bias_all[r], gm_all[r], vo_all[r],
-                rotation, product)
+        _inject(mechanization, dx[r], has_gm, C_all[r], v_all[r], p_all[r], bias_all[r], gm_all[r], vo_all[r], rotation)
 
 
 SERIAL_ADVANCE = _serial(advance)

@@ -6,6 +6,7 @@ distributed without changing a single number, and every sweep cell sees the same
 draws (common random numbers, which makes differences between cells less noisy).
 """
 
+import functools
 import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -49,31 +50,38 @@ def epoch_generator(seed: int, stream: str, run: int, epoch: int) -> np.random.G
 def fill(seed: int, stream: str, runs: Sequence[int], out: np.ndarray, kind: str = "uniform") -> np.ndarray:
     """Write run ``runs[i]``'s draws into ``out[i]`` (C-contiguous), uncached; returns ``out``.
 
-    ``kind`` is ``uniform`` (on [0, 1), the paper's rand) or ``normal`` (N(0, 1)). Large
-    fills use a thread per core: the generators release the GIL while they draw, and each
-    run has its own generator, so the numbers do not depend on the threads.
+    ``kind`` is ``uniform`` (on [0, 1), the paper's rand) or ``normal`` (N(0, 1)). Fills of
+    several runs are shared by a thread per core: the generators release the GIL while they
+    draw, and each run has its own generator, so the numbers do not depend on the threads.
     """
+    if kind not in ("uniform", "normal"):
+        raise ValueError(f"kind {kind!r}: must be uniform or normal")
+
     def fill_runs(part: range) -> None:
         for i in part:  # one generator per run keeps runs split-independent
             g = generator(seed, stream, int(runs[i]))
             if kind == "uniform":
                 g.random(out=out[i])
-            elif kind == "normal":
-                g.standard_normal(out=out[i])
             else:
-                raise ValueError(f"kind {kind!r}: must be uniform or normal")
+                g.standard_normal(out=out[i])
 
     workers = min(os.cpu_count() or 1, len(runs))
     if workers < 2 or out.size < _THREADED_DRAWS:
         fill_runs(range(len(runs)))
         return out
     bounds = np.linspace(0, len(runs), workers + 1).astype(int)
-    with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(fill_runs, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
+    list(_pool(os.getpid()).map(fill_runs, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
     return out
 
 
-_THREADED_DRAWS = 1_000_000  # below it a thread pool costs more than it saves
+_THREADED_DRAWS = 20_000  # below it handing the work to the threads costs more than it saves
+
+
+@functools.cache
+def _pool(pid: int) -> ThreadPoolExecutor:
+    """The draw threads, started once per process (``pid``: a forked child has none of its
+    parent's threads): a pool per fill would cost ~0.1 ms a call."""
+    return ThreadPoolExecutor(os.cpu_count() or 1, thread_name_prefix="navtrade-draws")
 
 
 @cached(max_bytes=256 * 2**20, per_run=True)
