@@ -14,7 +14,7 @@ threaded, 5.7 s serial, same load).
 """
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 @njit(cache=True, inline="always")
@@ -77,7 +77,7 @@ def gains(Phi, Qd, r_m2, P0, epochs):
     return K, S, P_prior, P_post
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, first, last):
     """Epochs ``first..last-1`` of every run, writing ``errors - estimate``.
 
@@ -99,8 +99,8 @@ def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, 
     runs, axes = x.shape[0], x.shape[1]
     samples, total = errors.shape[1], errors.shape[2]
     stride = extrapolation.shape[0]
-    state = np.empty((axes, 2))  # the run's posterior, contiguous while its span is written
-    for r in range(runs):
+    for r in prange(runs):
+        state = np.empty((axes, 2))  # the run's posterior, contiguous while its span is written
         if first == 0:
             for s in range(min(start[r], samples)):
                 for a in range(total):
