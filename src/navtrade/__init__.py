@@ -23,7 +23,15 @@ Randomness
     the seed and the run index, never on how the runs are split into batches.
 """
 
+import os
+
 __version__ = "0.1.0"
+
+# numba's OpenMP threads otherwise spin after each parallel loop, taking the cores from the
+# draw threads and the rest that follows it: 1.4 instead of 2.4 ms of CPU a mems+sm run at a
+# load of 3.7 (docs/performance.md). Read when numba first starts its threads; a value the
+# user set stays.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # The public API resolves on first access (PEP 562): ``import navtrade.cli`` must not pay
 # for scipy, xarray and the simulation stack before a command needs them (docs/performance.md).
