@@ -55,14 +55,39 @@ def _hashable(value: Any) -> Any:
     return tuple(_hashable(v) for v in value) if isinstance(value, list) else value
 
 
+_HASH_KEY = "_hash"
+"""Where an instance keeps its hash, beside its fields in ``__dict__`` (not a pydantic private
+attribute: those take part in equality)."""
+
+
 class _Strict(BaseModel):
-    """Frozen and hashable (lists hash as tuples): a sub-config is a cache key as it is."""
+    """Frozen and hashable (lists hash as tuples): a sub-config is a cache key as it is.
+
+    The hash is computed once per instance (cache lookups hash their keys on every call) and
+    kept in ``__dict__``: pydantic's equality then compares the fields alone, and neither a
+    copy with updates (other fields) nor a pickle (string hashes differ between processes)
+    carries it.
+    """
 
     # strict: a number is a number (no booleans, no quoted numbers), a list a list
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, strict=True)
 
     def __hash__(self) -> int:
-        return hash((type(self),) + tuple(_hashable(v) for v in self.__dict__.values()))
+        found = self.__dict__.get(_HASH_KEY)
+        if found is None:
+            found = hash((type(self),) + tuple(_hashable(self.__dict__[name]) for name in type(self).__pydantic_fields__))
+            self.__dict__[_HASH_KEY] = found
+        return found
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state["__dict__"] = {k: v for k, v in state["__dict__"].items() if k != _HASH_KEY}
+        return state
+
+    def model_copy(self, *, update: Any = None, deep: bool = False) -> Any:
+        copied = super().model_copy(update=update, deep=deep)
+        copied.__dict__.pop(_HASH_KEY, None)
+        return copied
 
 
 MAX_STEPS = 10**7  # output (and IMU) samples of a flight; also bounds intervals in steps

@@ -1,6 +1,7 @@
 """Scenario loading, overrides and bad input."""
 
 import json
+import pickle
 
 import pytest
 
@@ -120,3 +121,22 @@ def test_config_does_not_import_back_from_what_it_imports():
             todo.extend(_navtrade_imports(module))
     assert "navtrade.config" not in seen
     assert "navtrade.sensors.datasheets" in seen
+
+
+def test_hash_is_kept_per_instance_and_equality_compares_fields():
+    """The hash is computed once per instance (kept beside the fields): equality and the hash
+    follow the fields whether or not either side was hashed, a copy with updates and an
+    override hash afresh, and a pickle carries no hash (string hashes differ between processes)."""
+    a, b = navtrade.load_scenario(), navtrade.load_scenario()
+    assert a == b and b == a  # neither hashed
+    assert hash(a) == hash(b) and a == b
+    c = navtrade.load_scenario()
+    assert a == c and c == a and a.model_dump() == c.model_dump() and dict(a) == dict(c)  # one hashed
+    other = a.with_overrides({"sm.accuracy_m": a.sm.accuracy_m + 1.0})
+    assert other != a and hash(other.sm) != hash(a.sm) and other.sm is not a.sm
+    renamed = a.model_copy(update={"name": "renamed"})
+    assert renamed != a and hash(renamed) == hash(a.model_copy(update={"name": "renamed"}))
+    assert hash(renamed) != hash(a)
+    restored = pickle.loads(pickle.dumps(a))
+    assert "_hash" not in restored.__dict__ and restored == a and hash(restored) == hash(a)
+    assert {a: 1}[restored] == 1 and {a.trajectory: 1}[restored.trajectory] == 1
