@@ -13,6 +13,10 @@ def test_direct_crossing_interpolates_the_first_down_crossing():
     diff = np.array([-1.0, 2.0, 1.0, -1.0, -3.0])  # first + -> - between 30 and 40
     assert critical.first_down_crossing(x, diff) == pytest.approx(35.0)
     assert critical.first_down_crossing(x, -np.abs(diff)) is None
+    # the first of several, a zero counts as down, NaN as neither side, a crossing into the last point
+    assert critical.first_down_crossing(x, np.array([1.0, -1.0, 1.0, -1.0, 1.0])) == 15.0
+    assert critical.first_down_crossing(x, np.array([1.0, 0.0, 1.0, 1.0, 1.0])) == 20.0
+    assert critical.first_down_crossing(x, np.array([1.0, np.nan, 1.0, 1.0, -1.0])) == 45.0
 
 
 def test_poly4_recovers_a_known_crossing():

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.polynomial import Polynomial
-from scipy.optimize import brentq
 
 from navtrade._cache import TOTAL_MAX_BYTES
 from navtrade.config import Scenario, ScenarioError
@@ -205,10 +204,11 @@ class Critical:
 
 def first_down_crossing(x: np.ndarray, diff: np.ndarray) -> float | None:
     """First x where ``diff`` goes from > 0 to <= 0, linearly interpolated."""
-    for i in range(len(x) - 1):
-        if diff[i] > 0 >= diff[i + 1]:
-            return float(x[i] + (x[i + 1] - x[i]) * diff[i] / (diff[i] - diff[i + 1]))
-    return None
+    down = np.flatnonzero((diff[:-1] > 0) & (diff[1:] <= 0))  # the bootstrap calls this 200 times a case
+    if len(down) == 0:
+        return None
+    i = down[0]
+    return float(x[i] + (x[i + 1] - x[i]) * diff[i] / (diff[i] - diff[i + 1]))
 
 
 def poly4_crossing(
@@ -223,7 +223,8 @@ def poly4_crossing(
     degree = min(4, len(x) - 1)
     diff = Polynomial.fit(x, y_candidate, degree) - Polynomial.fit(x, y_reference, degree)
     roots = sorted(r.real for r in diff.roots() if abs(r.imag) < 1e-9 and x[0] <= r.real <= x[-1])
-    down = [float(r) for r in roots if diff.deriv()(r) < 0]
+    slope = diff.deriv()
+    down = [float(r) for r in roots if slope(r) < 0]
     if not down:
         return None
     return min(down, key=lambda r: abs(r - near)) if near is not None else down[0]
@@ -349,6 +350,7 @@ def error_curves(
 
 def _solve_accuracy(curve: Callable[[float], float], target: float, upper_m: float) -> float | None:
     """Accuracy where ``curve`` reaches ``target`` in [0, upper_m], or None."""
+    from scipy.optimize import brentq  # here: critical time, interval and grade need not load scipy.optimize
     if curve(0.0) >= target:
         return None
     hi = 10.0
