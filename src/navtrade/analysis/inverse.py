@@ -143,10 +143,16 @@ def critical_inverse(
             if engine != "mc":  # refusals (eskf, datasheet terms, ...) before the long work
                 metrics_of(scenario.with_overrides({key: grid[0]}), "lincov")
             scenarios[tuple(case.items()), model] = scenario
+    curves = {pair: error_curves(scenario, key, progress) for pair, scenario in scenarios.items()}
+    if engine != "lincov":
+        # the grid value by value, a case's models in turn: they share the value's free INS (an
+        # imu.grade's own), which the per-run caches' budget does not keep over a whole grid
+        for case_items in dict.fromkeys(c for c, _ in curves):
+            for x in grid:
+                for model in models:
+                    curves[case_items, model](0.0, "mc")(x)
     results = []
-    for (case_items, model), scenario in scenarios.items():
-        curve = error_curves(scenario, key, progress)
-
+    for (case_items, model), curve in curves.items():
         for target in targets_m:
             value_engine = "lincov" if engine != "mc" else "mc"
             found = first_crossing(curve(0.0, value_engine), grid, target, resolution)
