@@ -18,7 +18,8 @@ Prints, for the paper preset (10 000 IMU steps per run):
   ``reproduce`` and the critical-value commands) at git revision REV, checked out in a
   temporary ``git worktree``, and at this tree, one after the other in this run.
 
-Usage: ``python bench/bench_ins.py [--runs 1000] [--memory-runs 1000 10000] [--before 1986420]``.
+Usage: ``python bench/bench_ins.py [--runs 1000] [--memory-runs 1000 10000] [--before 1986420]``;
+``--before 1986420 --sections`` (no section named) times the whole commands alone.
 """
 
 import argparse
@@ -153,12 +154,15 @@ def before_after(revision: str, commands) -> None:
                        capture_output=True)
         try:
             print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; load average "
-                  f"{os.getloadavg()[0]:.1f}")
-            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s}")
+                  f"(1 min) as each command starts")
+            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s} {'load':>9s}")
             for command in commands:
-                (wall0, cpu0), (wall1, cpu1) = command_s(tree / "src", command), command_s(here / "src", command)
+                load0 = os.getloadavg()[0]
+                wall0, cpu0 = command_s(tree / "src", command)
+                load1 = os.getloadavg()[0]
+                wall1, cpu1 = command_s(here / "src", command)
                 print(f"{command.replace(' --out {out}', ''):46s} {wall0:6.1f} {cpu0:6.1f} {wall1:6.1f} {cpu1:6.1f} "
-                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x")
+                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x {load0:4.1f} {load1:4.1f}")
         finally:
             subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(tree)], check=True)
 
