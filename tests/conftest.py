@@ -1,5 +1,6 @@
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -55,7 +56,10 @@ def pytest_sessionstart(session):
     config = session.config
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return  # a worker, or a run without workers: kernels compile on first use as usual
-    warm = subprocess.run([sys.executable, str(Path(__file__).with_name("warm_numba.py"))],
-                          capture_output=True, text=True)
-    if warm.returncode != 0:
-        raise pytest.UsageError(f"tests/warm_numba.py failed (exit {warm.returncode}):\n{warm.stderr}")
+    script, parts = Path(__file__).with_name("warm_numba.py"), ("eskf", "linear")
+    with ThreadPoolExecutor(len(parts)) as pool:  # its parts side by side (they compile different kernels)
+        runs = list(pool.map(lambda part: subprocess.run([sys.executable, str(script), part], capture_output=True,
+                                                         text=True), parts))
+    for part, warm in zip(parts, runs):
+        if warm.returncode != 0:
+            raise pytest.UsageError(f"tests/warm_numba.py {part} failed (exit {warm.returncode}):\n{warm.stderr}")
