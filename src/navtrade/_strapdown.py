@@ -16,7 +16,7 @@ ideal increments (steps, 3) once for all runs and holds no (runs, steps, 3) erro
 Arrays are C-contiguous float64: initial states ``C_nb0`` (runs, 3, 3), ``velocity0``
 (runs, 3) m/s, ``position0_n`` (runs, 3) m (``wgs84``: latitude, longitude rad, height m);
 increments ``delta_theta_b`` (1 or runs, steps, 3) rad and ``delta_v_b`` (1 or runs, steps, 3)
-m/s; ``errors`` (flat-earth loops) an IMU error model of the runs
+m/s; ``errors`` an IMU error model of the runs
 (:mod:`navtrade.sensors._imu_kernel`; all zero for increments already measured); ``step_s`` s.
 Outputs at samples ``0, every, 2 every, ...``: C_nb (runs, out, 3, 3), velocity (runs, out, 3)
 in the mechanization's velocity frame, velocity_n (runs, out, 3) NED, position_n (runs, out, 3);
@@ -217,7 +217,7 @@ def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, error
     """Flat-earth specific-force strapdown per step k: ``v[k+1] = v[k] + C_mid dv_b + g h``
     with ``C_mid = C[k] exp([dtheta / 2 x])``, the trapezoid position, ``C[k+1] = C[k] exp([dtheta x])``."""
     C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
-    outputs = C_out, velocity_out, velocity_out, position_out  # one velocity: NED
+    outputs = C_out, velocity_out, velocity_out, position_out
     for r in prange(C_nb0.shape[0]):
         _local_level_run(np.int64(r), C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
                          outputs)
@@ -259,32 +259,56 @@ def wgs84_step(C, v, p, sigma, dv, h):
     return _product(C_frame, rotation_matrix(sigma[0], sigma[1], sigma[2])), v_next, p
 
 
+@njit(cache=True, inline="always")
+def coning_sculling(theta, dv, previous_theta, previous_v):
+    """:meth:`navtrade.mechanization.Wgs84.corrected_increments` of one step, 3-tuples:
+    ``sigma = dtheta + dtheta_prev x dtheta / 12``,
+    ``dv' = dv + dtheta x dv / 2 + (dtheta_prev x dv + dv_prev x dtheta) / 12``."""
+    sigma = (theta[0] + (previous_theta[1] * theta[2] - previous_theta[2] * theta[1]) / 12.0,
+             theta[1] + (previous_theta[2] * theta[0] - previous_theta[0] * theta[2]) / 12.0,
+             theta[2] + (previous_theta[0] * theta[1] - previous_theta[1] * theta[0]) / 12.0)
+    du = (dv[0] + 0.5 * (theta[1] * dv[2] - theta[2] * dv[1])
+          + ((previous_theta[1] * dv[2] - previous_theta[2] * dv[1]) + (previous_v[1] * theta[2] - previous_v[2] * theta[1])) / 12.0,
+          dv[1] + 0.5 * (theta[2] * dv[0] - theta[0] * dv[2])
+          + ((previous_theta[2] * dv[0] - previous_theta[0] * dv[2]) + (previous_v[2] * theta[0] - previous_v[0] * theta[2])) / 12.0,
+          dv[2] + 0.5 * (theta[0] * dv[1] - theta[1] * dv[0])
+          + ((previous_theta[0] * dv[1] - previous_theta[1] * dv[0]) + (previous_v[0] * theta[1] - previous_v[1] * theta[0])) / 12.0)
+    return sigma, du
+
+
 @njit(cache=True)
-def _wgs84_run(r, C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every, outputs):
+def _wgs84_run(r, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
     """Run ``r`` of :func:`wgs84`."""
     C_out, velocity_out, _, position_out = outputs
+    b = r if delta_theta_b.shape[0] > 1 else 0
+    gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
     C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0[r])
+    previous_theta, previous_v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # the increment before the first: zero
     _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
-    for k in range(sigma_b.shape[1]):
-        C, v, p = wgs84_step(C, v, p, _vector(sigma_b[r, k]), _vector(dv_b[r, k]), step_s)
+    for k in range(delta_theta_b.shape[1]):
+        theta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
+        sigma, du = coning_sculling(theta, dv, previous_theta, previous_v)
+        previous_theta, previous_v = theta, dv
+        C, v, p = wgs84_step(C, v, p, sigma, du, step_s)
         if (k + 1) % every == 0:
             _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
 
 
 @njit(cache=True, parallel=True)
-def wgs84(C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every):
-    """WGS-84 strapdown per step k on coning/sculling-corrected increments ``sigma``, ``dv'``
-    with the Earth terms of state k (:func:`navtrade.earth.strapdown_step_terms`)::
+def wgs84(C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
+    """WGS-84 strapdown per step k on the coning/sculling-corrected increments ``sigma``,
+    ``dv'`` of the measured ones (:func:`coning_sculling`), with the Earth terms of state k
+    (:func:`navtrade.earth.strapdown_step_terms`)::
 
         u = C[k] dv',  v[k+1] = v[k] + u - zeta x u / 2 + drift
         lat, lon, h_e: trapezoid on v scaled by 1/(M + h_e), 1/((N + h_e) cos lat), -1
         C[k+1] = (I - [zeta x] + [zeta x]^2 / 2) C[k] exp([sigma x])
 
     (:class:`navtrade.mechanization.Wgs84`; positions are latitude, longitude, height)."""
-    C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], sigma_b.shape[1] // every + 1, True)
-    outputs = C_out, velocity_out, velocity_out, position_out
+    C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
+    outputs = C_out, velocity_out, velocity_out, position_out  # one velocity: NED
     for r in prange(C_nb0.shape[0]):
-        _wgs84_run(np.int64(r), C_nb0, velocity0_n, position0, sigma_b, dv_b, step_s, every, outputs)
+        _wgs84_run(np.int64(r), C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs)
     return outputs
 
 

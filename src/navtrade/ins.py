@@ -29,8 +29,8 @@ def integrate(truth: Truth, gyro_error: np.ndarray, accel_error: np.ndarray, eve
     """
     mechanization = truth.mechanization
     C_nb0, velocity0, position0 = mechanization.initial_state(truth)
-    increments = mechanization.corrected_increments(truth.delta_theta_b + gyro_error, truth.delta_v_b + accel_error)
-    return mechanization.propagate(C_nb0, velocity0, position0, *increments, truth.imu_step_s, every)
+    return mechanization.propagate(C_nb0, velocity0, position0, truth.delta_theta_b + gyro_error,
+                                   truth.delta_v_b + accel_error, truth.imu_step_s, every)
 
 
 def navigate(truth: Truth, errors: IncrementErrors, every: int = 1, attitude: bool = True) -> Strapdown:

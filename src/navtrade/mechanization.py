@@ -10,8 +10,9 @@ shared by the truth generator, the free INS (:mod:`navtrade.ins`) and the ESKF
 ``initial_state(truth)``
     attitude, velocity and position at the first sample, in the mechanization's own
     velocity frame (:attr:`velocity_frame`) and position coordinates;
-``corrected_increments(...)``, ``propagate(...)``
-    the discrete update on (compensated) increments, batched over leading axes;
+``propagate(...)``, ``navigate(...)``
+    the compiled discrete update on measured increments, batched over leading axes, or on
+    the truth's ideal increments plus an IMU error model;
 ``position_n(...)``, ``correct_position(...)``
     from and to its position coordinates in NED metres about the truth;
 ``error_dynamics(truth, start, stop)``
@@ -88,33 +89,22 @@ class Mechanization(ABC):
     def initial_state(self, truth: Truth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True attitude (3, 3), velocity (3,) and position (3,) at sample 0."""
 
-    def corrected_increments(self, delta_theta_b: np.ndarray, delta_v_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The increments :meth:`propagate` consumes, from raw (measured or ideal) ones
-        (..., steps, 3); the flat-earth mechanizations take them as they are."""
-        return delta_theta_b, delta_v_b
-
     def navigate(self, truth: Truth, errors: IncrementErrors, every: int = 1, attitude: bool = True) -> Strapdown:
         """The INS from the true initial state on the truth's ideal increments plus the IMU
         errors of ``errors`` (runs of :class:`navtrade.sensors.imu.IncrementErrors`), at every
-        ``every``-th sample, (runs, out, ...); ``attitude`` False: positions only.
-
-        The compiled mechanizations add the errors inside their loop; the others integrate
-        the materialized errors."""
+        ``every``-th sample, (runs, out, ...); ``attitude`` False: positions only. The compiled
+        loop adds the errors itself: no (runs, steps, 3) error array exists."""
         C_nb0, velocity0, position0 = self.initial_state(truth)
-        if self.kernel in _FUSED_KERNELS:
-            return _compiled(self.kernel, C_nb0, velocity0, position0, truth.delta_theta_b, truth.delta_v_b,
-                             truth.imu_step_s, every, errors, attitude)
-        gyro, accel = errors.materialize(truth.delta_theta_b, truth.delta_v_b)
-        increments = self.corrected_increments(truth.delta_theta_b + gyro, truth.delta_v_b + accel)
-        return self.propagate(C_nb0, velocity0, position0, *increments, truth.imu_step_s, every)
+        return _compiled(self.kernel, C_nb0, velocity0, position0, truth.delta_theta_b, truth.delta_v_b,
+                         truth.imu_step_s, every, errors, attitude)
 
     @abstractmethod
     def propagate(
         self, C_nb0: np.ndarray, velocity0: np.ndarray, position0: np.ndarray,
         delta_theta_b: np.ndarray, delta_v_b: np.ndarray, step_s: float, every: int = 1,
     ) -> Strapdown:
-        """Integrate increments (..., steps, 3) (rad, m/s) from a state (..., 3, 3), (..., 3), (..., 3);
-        the solution at every ``every``-th sample (:class:`Strapdown`)."""
+        """Integrate measured increments (..., steps, 3) (rad, m/s) from a state (..., 3, 3),
+        (..., 3), (..., 3); the solution at every ``every``-th sample (:class:`Strapdown`)."""
 
     def position_n(self, position: np.ndarray, truth: Truth, samples) -> np.ndarray:
         """Positions (..., len(samples), 3) as NED metres such that ``minus truth.position_n[samples]``
@@ -135,8 +125,6 @@ class Mechanization(ABC):
 
 
 _PARALLEL_STEPS = 100_000  # run-steps below which a loop runs in the calling thread (~1 ms of work)
-_FUSED_KERNELS = ("kinematic", "local_level")
-"""The compiled loops of :mod:`navtrade._strapdown` that add the IMU errors themselves."""
 
 
 def _compiled(kernel: str, C_nb0, velocity0, position0, delta_theta_b, delta_v_b, step_s, every,
@@ -169,12 +157,9 @@ def _compiled(kernel: str, C_nb0, velocity0, position0, delta_theta_b, delta_v_b
     if n * steps < _PARALLEL_STEPS:
         loop = _strapdown.SERIAL.get(kernel, loop)
     state = flat(C_nb0, (3, 3)), flat(velocity0, (3,)), flat(position0, (3,))
-    if kernel in _FUSED_KERNELS:
-        arrays = loop(*state, increments(delta_theta_b), increments(delta_v_b), error_args,
-                      float(step_s), int(every), bool(attitude))
-    else:  # measured increments per run, the whole solution
-        arrays = loop(*state, flat(delta_theta_b, (steps, 3)), flat(delta_v_b, (steps, 3)), float(step_s), int(every))
-    if not attitude and kernel in _FUSED_KERNELS:
+    arrays = loop(*state, increments(delta_theta_b), increments(delta_v_b), error_args, float(step_s), int(every),
+                  bool(attitude))
+    if not attitude:
         return Strapdown(None, None, None, arrays[3].reshape(lead + arrays[3].shape[1:]))
     return Strapdown(*(a.reshape(lead + a.shape[1:]) for a in arrays))
 
@@ -325,8 +310,9 @@ class Wgs84(Mechanization):
         return np.eye(3) - S + 0.5 * (S @ S)
 
     def propagate(self, C_nb0, velocity0, position0, delta_theta_b, delta_v_b, step_s, every=1):
-        """Integrate corrected increments ``sigma``, ``dv'`` (..., steps, 3) from a state
-        (compiled: ``navtrade._strapdown.wgs84``)."""
+        """Integrate measured increments (..., steps, 3) from a state, their coning and sculling
+        corrections (:meth:`corrected_increments`) applied in the loop (compiled:
+        ``navtrade._strapdown.wgs84``)."""
         return _compiled(self.kernel, C_nb0, velocity0, position0, delta_theta_b, delta_v_b, step_s, every)
 
     # ---------------------------------------------------------------- the truth

@@ -85,8 +85,8 @@ def test_schuler_oscillation_of_an_initial_velocity_error():
     truth = mc.truth_of(stationary(round(1.25 * period_s)))
     mech = truth.mechanization
     C_nb0, velocity0, position0 = mech.initial_state(truth)
-    increments = mech.corrected_increments(truth.delta_theta_b, truth.delta_v_b)
-    nav = mech.propagate(C_nb0, velocity0 + [v0, 0.0, 0.0], position0, *increments, truth.imu_step_s)
+    nav = mech.propagate(C_nb0, velocity0 + [v0, 0.0, 0.0], position0, truth.delta_theta_b, truth.delta_v_b,
+                         truth.imu_step_s)
     error = mech.position_n(nav.position, truth, np.arange(len(truth.time_s))) - truth.position_n
     # horizontal error |dp| = (v0 / omega_s) |sin(omega_s t)|: Earth rate turns the plane of
     # the oscillation (Foucault) but leaves its magnitude and zeros
@@ -149,3 +149,30 @@ def test_cli_refuses_a_pole_crossing_with_exit_2():
                                       "trajectory.initial_latitude_deg=89.5", "--runs", "1", "--json"])
     assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert "latitude" in result.stderr
+
+
+def test_compiled_coning_and_sculling_equal_the_numpy_corrections():
+    """The loop's per-step corrections (``_strapdown.coning_sculling``, from the carried
+    previous increment) against ``Wgs84.corrected_increments`` on whole arrays."""
+    from numba import njit
+
+    from navtrade import _strapdown
+    from navtrade.mechanization import Wgs84
+
+    @njit
+    def corrected(theta, dv):
+        sigma, du = np.empty_like(theta), np.empty_like(dv)
+        previous_theta, previous_v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        for k in range(len(theta)):
+            t, v = (theta[k, 0], theta[k, 1], theta[k, 2]), (dv[k, 0], dv[k, 1], dv[k, 2])
+            s, u = _strapdown.coning_sculling(t, v, previous_theta, previous_v)
+            previous_theta, previous_v = t, v
+            for i in range(3):
+                sigma[k, i], du[k, i] = s[i], u[i]
+        return sigma, du
+
+    rng = np.random.default_rng(5)
+    theta, dv = 1e-2 * rng.normal(size=(500, 3)), rng.normal(size=(500, 3))
+    expected = Wgs84().corrected_increments(theta, dv)
+    for got, want in zip(corrected(theta, dv), expected):
+        np.testing.assert_array_equal(got, want)  # the same products and sums in the same order: exact

@@ -1,8 +1,8 @@
 """Batched Monte Carlo runs of one scenario.
 
 Runs are processed in chunks whose size bounds memory (the IMU errors are drawn per
-IMU sample; the flat-earth INS and the ESKF keep only output samples, the wgs84 INS
-attitude matrices per IMU sample); inside a chunk everything is vectorized over runs.
+IMU sample; the INS and the ESKF keep only output samples); inside a chunk everything is
+vectorized over runs.
 """
 
 from __future__ import annotations

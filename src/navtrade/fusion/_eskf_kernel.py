@@ -44,7 +44,8 @@ from numba import njit, prange
 
 import navtrade.earth as earth
 from navtrade._strapdown import (  # importing it registers earth's functions with numba
-    _apply, _matmul, _pack, _rotation, _serial, _unpack, _vector, kinematic_step, local_level_step, wgs84_step)
+    _apply, _matmul, _pack, _rotation, _serial, _unpack, _vector, coning_sculling, kinematic_step, local_level_step,
+    wgs84_step)
 from navtrade.sensors._imu_kernel import sample_error
 
 KINEMATIC, LOCAL_LEVEL, WGS84 = 0, 1, 2
@@ -143,15 +144,12 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
         for i in range(3):
             theta[i] = delta_theta_b[k, i] + e_theta[i]
             dv[i] = delta_v_b[k, i] + e_v[i]
-        if mechanization == WGS84:  # Wgs84.corrected_increments, from the previous raw increments
-            pt, pv = previous[0], previous[1]
-            for i in range(3):
-                a, b = (i + 1) % 3, (i + 2) % 3
-                sigma[i] = theta[i] + (pt[a] * theta[b] - pt[b] * theta[a]) / 12.0
-                du[i] = (dv[i] + 0.5 * (theta[a] * dv[b] - theta[b] * dv[a])
-                         + ((pt[a] * dv[b] - pt[b] * dv[a]) + (pv[a] * theta[b] - pv[b] * theta[a])) / 12.0)
-            for i in range(3):
-                pt[i], pv[i] = theta[i], dv[i]
+        if mechanization == WGS84:  # from the previous raw increments
+            sigma_t, du_t = coning_sculling(_vector(theta), _vector(dv), _vector(previous[0]), _vector(previous[1]))
+            _set(sigma_t, sigma)
+            _set(du_t, du)
+            _set(_vector(theta), previous[0])
+            _set(_vector(dv), previous[1])
         else:
             for i in range(3):
                 sigma[i], du[i] = theta[i], dv[i]
