@@ -16,7 +16,9 @@ Prints, for the paper preset (10 000 IMU steps per run):
 * CLI start-up: median wall and CPU seconds of ``navtrade --help`` / ``run --help``;
 * with ``--before REV``: wall and CPU seconds of whole commands (``--commands``, default the full
   ``reproduce`` and the critical-value commands) at git revision REV, checked out in a
-  temporary ``git worktree``, and at this tree, one after the other in this run.
+  temporary ``git worktree``, and at this tree, one after the other in this run, after an untimed
+  ``run`` of each model in both trees (``WARM_UP``: their numba caches filled, so neither pays
+  compilation in the figures).
 
 Usage: ``python bench/bench_ins.py [--runs 1000] [--memory-runs 1000 10000] [--before 1986420]``;
 ``--before 1986420 --sections`` (no section named) times the whole commands alone.
@@ -46,6 +48,8 @@ MODELS = ("mems", "mems+sm", "vn+mems+sm", "eskf")
 SECTIONS = ("ins", "run", "memory", "compile", "startup")
 # the revision before issue 13 (parent of its first commit, 25ed3f6)
 BEFORE = "1986420"
+# untimed, in each tree first: compiles (or loads) every model's kernels, as an installation's first use does
+WARM_UP = tuple(f"run --model {model} --runs 64 --json" for model in ("mems", "mems+sm", "vn+mems+sm", "eskf"))
 COMMANDS = ("reproduce --out {out}", "critical accuracy --json", "critical time --json",
             "critical interval --target-error-m 50 --json", "critical grade --target-error-m 50 --json")
 
@@ -153,6 +157,9 @@ def before_after(revision: str, commands) -> None:
         subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", str(tree), revision], check=True,
                        capture_output=True)
         try:
+            for src in (tree / "src", here / "src"):  # both numba caches filled before the clock starts
+                for command in WARM_UP:
+                    command_s(src, command)
             print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; load average "
                   f"(1 min) as each command starts")
             print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s} {'load':>9s}")
