@@ -36,7 +36,8 @@ from navtrade.units import G0_MPS2
 # the Earth terms are earth.py's own functions, compiled from the same source (the
 # truth and the ESKF call them in numpy). numba's cache checks this file only: after
 # editing earth.py, delete navtrade/__pycache__/_strapdown.*.nbi/nbc.
-for _function in (earth.radii_m, earth.normal_gravity_mps2, earth.strapdown_step_terms):
+for _function in (earth.radii_m, earth.normal_gravity_mps2, earth.strapdown_step_terms, earth.geodetic_offset_n,
+                  earth.geodetic_corrected):
     register_jitable(_function)
 
 _SERIES_ANGLE2_RAD2 = 1e-4

@@ -75,6 +75,25 @@ def strapdown_step_terms(lat, height_m, v_north, v_east, v_down, step_s):
     return zeta_n, zeta_e, zeta_d, drift_n, drift_e, drift_d, north_scale, east_scale
 
 
+def geodetic_offset_n(lat, lon, height_m, lat_t, lon_t, height_t_m):
+    """The offset of geodetic position (lat, lon, height) from (lat_t, lon_t, height_t) as
+    NED metres in the local frame at the latter (radii at lat_t; longitude across +-180 deg):
+    north, east, down, m. Plain arithmetic on scalars or arrays (rad, m), compiled by
+    :mod:`navtrade._strapdown` as well: the INS's position error about the truth."""
+    meridian, prime_vertical = radii_m(lat_t)
+    north = (lat - lat_t) * (meridian + height_t_m)
+    delta_lon = (lon - lon_t + np.pi) % (2.0 * np.pi) - np.pi
+    return north, delta_lon * (prime_vertical + height_t_m) * np.cos(lat_t), height_t_m - height_m
+
+
+def geodetic_corrected(lat, lon, height_m, dp_north_m, dp_east_m, dp_down_m):
+    """Latitude, longitude (rad) and height (m) of a position less a NED error dp (m), through
+    the radii at the position (the ESKF's correction). Plain arithmetic, compiled as well."""
+    meridian, prime_vertical = radii_m(lat)
+    return (lat - dp_north_m / (meridian + height_m), lon - dp_east_m / ((prime_vertical + height_m) * np.cos(lat)),
+            height_m + dp_down_m)
+
+
 def earth_rate_n(lat: np.ndarray) -> np.ndarray:
     """Earth rate in NED, ``omega_ie^n = Omega (cos lat, 0, -sin lat)``, rad/s, shape (..., 3)."""
     return RATE_RPS * np.stack([np.cos(lat), np.zeros_like(lat), -np.sin(lat)], axis=-1)

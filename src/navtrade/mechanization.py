@@ -380,21 +380,15 @@ class Wgs84(Mechanization):
     def position_n(self, position, truth, samples):
         """NED metres about the truth: ``truth.position_n`` plus the geodetic difference
         in the local NED frame of the truth (radii at the truth's latitude)."""
-        lat_t, lon_t, height_t = np.moveaxis(truth.position_geodetic[samples], -1, 0)
-        meridian, prime_vertical = earth.radii_m(lat_t)
         error = np.empty(np.broadcast_shapes(position.shape, np.shape(truth.position_n[samples])))
-        error[..., 0] = (position[..., 0] - lat_t) * (meridian + height_t)
-        delta_lon = (position[..., 1] - lon_t + np.pi) % (2.0 * np.pi) - np.pi  # across +-180 deg
-        error[..., 1] = delta_lon * (prime_vertical + height_t) * np.cos(lat_t)
-        error[..., 2] = height_t - position[..., 2]
+        error[..., 0], error[..., 1], error[..., 2] = earth.geodetic_offset_n(
+            *np.moveaxis(position, -1, 0), *np.moveaxis(truth.position_geodetic[samples], -1, 0))
         return truth.position_n[samples] + error
 
     def correct_position(self, position, dp_n):
-        meridian, prime_vertical = earth.radii_m(position[..., 0])
-        out = np.empty(position.shape)
-        out[..., 0] = position[..., 0] - dp_n[..., 0] / (meridian + position[..., 2])
-        out[..., 1] = position[..., 1] - dp_n[..., 1] / ((prime_vertical + position[..., 2]) * np.cos(position[..., 0]))
-        out[..., 2] = position[..., 2] + dp_n[..., 2]
+        out = np.empty(np.broadcast_shapes(position.shape, dp_n.shape))
+        out[..., 0], out[..., 1], out[..., 2] = earth.geodetic_corrected(*np.moveaxis(position, -1, 0),
+                                                                         *np.moveaxis(dp_n, -1, 0))
         return out
 
     # ---------------------------------------------------------------- error dynamics

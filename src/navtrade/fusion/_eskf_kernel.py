@@ -57,12 +57,8 @@ CODES = {"kinematic": KINEMATIC, "local-level": LOCAL_LEVEL, "wgs84": WGS84}
 def _position_n(mechanization, p, truth_n, geodetic, sample, out):
     """``Mechanization.position_n`` of one position at IMU sample ``sample`` into ``out``."""
     if mechanization == WGS84:
-        lat_t, lon_t, height_t = geodetic[sample, 0], geodetic[sample, 1], geodetic[sample, 2]
-        meridian, prime_vertical = earth.radii_m(lat_t)
-        north = (p[0] - lat_t) * (meridian + height_t)
-        delta_lon = (p[1] - lon_t + np.pi) % (2.0 * np.pi) - np.pi  # across +-180 deg
-        east = delta_lon * (prime_vertical + height_t) * np.cos(lat_t)
-        down = height_t - p[2]
+        north, east, down = earth.geodetic_offset_n(p[0], p[1], p[2], geodetic[sample, 0], geodetic[sample, 1],
+                                                    geodetic[sample, 2])
         out[0], out[1], out[2] = truth_n[sample, 0] + north, truth_n[sample, 1] + east, truth_n[sample, 2] + down
     else:
         for i in range(3):
@@ -96,10 +92,7 @@ def _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation):
     for i in range(3):
         v[i] -= dx[3 + i]
     if mechanization == WGS84:
-        meridian, prime_vertical = earth.radii_m(p[0])
-        lat = p[0] - dx[0] / (meridian + p[2])
-        lon = p[1] - dx[1] / ((prime_vertical + p[2]) * np.cos(p[0]))
-        p[0], p[1], p[2] = lat, lon, p[2] + dx[2]
+        p[0], p[1], p[2] = earth.geodetic_corrected(p[0], p[1], p[2], dx[0], dx[1], dx[2])
     else:
         for i in range(3):
             p[i] -= dx[i]
