@@ -44,7 +44,8 @@ from numba import njit, prange
 
 import navtrade.earth as earth
 from navtrade._strapdown import (  # importing it registers earth's functions with numba
-    _apply, _matmul, _pack, _rotation, _serial, _unpack, _vector, kinematic_step, local_level_step, wgs84_step)
+    _apply, _matmul, _pack, _rotation, _serial, _unpack, _vector, coning_sculling, kinematic_step, local_level_step,
+    wgs84_step)
 from navtrade.sensors._imu_kernel import sample_error
 
 KINEMATIC, LOCAL_LEVEL, WGS84 = 0, 1, 2
@@ -56,12 +57,8 @@ CODES = {"kinematic": KINEMATIC, "local-level": LOCAL_LEVEL, "wgs84": WGS84}
 def _position_n(mechanization, p, truth_n, geodetic, sample, out):
     """``Mechanization.position_n`` of one position at IMU sample ``sample`` into ``out``."""
     if mechanization == WGS84:
-        lat_t, lon_t, height_t = geodetic[sample, 0], geodetic[sample, 1], geodetic[sample, 2]
-        meridian, prime_vertical = earth.radii_m(lat_t)
-        north = (p[0] - lat_t) * (meridian + height_t)
-        delta_lon = (p[1] - lon_t + np.pi) % (2.0 * np.pi) - np.pi  # across +-180 deg
-        east = delta_lon * (prime_vertical + height_t) * np.cos(lat_t)
-        down = height_t - p[2]
+        north, east, down = earth.geodetic_offset_n(p[0], p[1], p[2], geodetic[sample, 0], geodetic[sample, 1],
+                                                    geodetic[sample, 2])
         out[0], out[1], out[2] = truth_n[sample, 0] + north, truth_n[sample, 1] + east, truth_n[sample, 2] + down
     else:
         for i in range(3):
@@ -95,10 +92,7 @@ def _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation):
     for i in range(3):
         v[i] -= dx[3 + i]
     if mechanization == WGS84:
-        meridian, prime_vertical = earth.radii_m(p[0])
-        lat = p[0] - dx[0] / (meridian + p[2])
-        lon = p[1] - dx[1] / ((prime_vertical + p[2]) * np.cos(p[0]))
-        p[0], p[1], p[2] = lat, lon, p[2] + dx[2]
+        p[0], p[1], p[2] = earth.geodetic_corrected(p[0], p[1], p[2], dx[0], dx[1], dx[2])
     else:
         for i in range(3):
             p[i] -= dx[i]
@@ -143,15 +137,12 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
         for i in range(3):
             theta[i] = delta_theta_b[k, i] + e_theta[i]
             dv[i] = delta_v_b[k, i] + e_v[i]
-        if mechanization == WGS84:  # Wgs84.corrected_increments, from the previous raw increments
-            pt, pv = previous[0], previous[1]
-            for i in range(3):
-                a, b = (i + 1) % 3, (i + 2) % 3
-                sigma[i] = theta[i] + (pt[a] * theta[b] - pt[b] * theta[a]) / 12.0
-                du[i] = (dv[i] + 0.5 * (theta[a] * dv[b] - theta[b] * dv[a])
-                         + ((pt[a] * dv[b] - pt[b] * dv[a]) + (pv[a] * theta[b] - pv[b] * theta[a])) / 12.0)
-            for i in range(3):
-                pt[i], pv[i] = theta[i], dv[i]
+        if mechanization == WGS84:  # from the previous raw increments
+            sigma_t, du_t = coning_sculling(_vector(theta), _vector(dv), _vector(previous[0]), _vector(previous[1]))
+            _set(sigma_t, sigma)
+            _set(du_t, du)
+            _set(_vector(theta), previous[0])
+            _set(_vector(dv), previous[1])
         else:
             for i in range(3):
                 sigma[i], du[i] = theta[i], dv[i]
