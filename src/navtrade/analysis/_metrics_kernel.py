@@ -98,34 +98,41 @@ def run_stats(errors_n):
     return out
 
 
+_ENVELOPE_BLOCK = 256  # samples a thread takes at a time: each run's part of the block is read contiguously
+
+
 @njit(cache=True, parallel=True)
 def envelope_add(errors_n, horizontal_sum_m, abs_sum_n, kept, column):
     """Add a chunk of position errors ``errors_n`` (runs, samples, 3), m, NED, to the
     per-time sums over runs: ``horizontal_sum_m`` (samples,) of the horizontal error
     ``hypot(e_x, e_y)`` and ``abs_sum_n`` (samples, 3) of ``|e|``; write the horizontal
     errors of the first runs that fit into ``kept[:, column:]`` (samples, kept runs, float32).
+    Returns how many runs were written.
 
     Bit for bit the numpy of ``montecarlo._Envelope``: ``x.sum(axis=0)`` over the chunk's
-    runs adds them in order, and that chunk sum is added to the running total.
+    runs adds them in order, and that chunk sum is added to the running total. The samples
+    go in blocks, run by run inside a block: reading one sample of every run in turn (25
+    strided streams) cost 3x the arithmetic.
     """
     runs, samples = errors_n.shape[0], errors_n.shape[1]
     taken = min(runs, kept.shape[1] - column)
-    for s in prange(samples):
-        h = np.hypot(errors_n[0, s, 0], errors_n[0, s, 1])
-        a0, a1, a2 = abs(errors_n[0, s, 0]), abs(errors_n[0, s, 1]), abs(errors_n[0, s, 2])
-        if taken > 0:
-            kept[s, column] = h
-        for r in range(1, runs):
-            x, y = errors_n[r, s, 0], errors_n[r, s, 1]
-            horizontal = np.hypot(x, y)
-            if r < taken:
-                kept[s, column + r] = horizontal
-            h += horizontal
-            a0 += abs(x)
-            a1 += abs(y)
-            a2 += abs(errors_n[r, s, 2])
-        horizontal_sum_m[s] += h
-        abs_sum_n[s, 0] += a0
-        abs_sum_n[s, 1] += a1
-        abs_sum_n[s, 2] += a2
+    for block in prange((samples + _ENVELOPE_BLOCK - 1) // _ENVELOPE_BLOCK):
+        lo = block * _ENVELOPE_BLOCK
+        hi = min(lo + _ENVELOPE_BLOCK, samples)
+        h_sum, a_sum = np.zeros(hi - lo), np.zeros((hi - lo, 3))
+        for r in range(runs):
+            for s in range(lo, hi):
+                x, y, z = errors_n[r, s, 0], errors_n[r, s, 1], errors_n[r, s, 2]
+                horizontal = np.hypot(x, y)
+                if r < taken:
+                    kept[s, column + r] = horizontal
+                # from zero: 0 + v is v for the values >= 0 (or NaN) summed here, as numpy's first term
+                h_sum[s - lo] += horizontal
+                a_sum[s - lo, 0] += abs(x)
+                a_sum[s - lo, 1] += abs(y)
+                a_sum[s - lo, 2] += abs(z)
+        for s in range(lo, hi):
+            horizontal_sum_m[s] += h_sum[s - lo]
+            for i in range(3):
+                abs_sum_n[s, i] += a_sum[s - lo, i]
     return taken
