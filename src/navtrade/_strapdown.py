@@ -198,21 +198,6 @@ def kinematic(C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors,
     return outputs
 
 
-@njit(cache=True)
-def _local_level_run(r, C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
-    """Run ``r`` of :func:`local_level`."""
-    C_out, velocity_out, _, position_out = outputs
-    b = r if delta_theta_b.shape[0] > 1 else 0
-    gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
-    C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0_n[r])
-    _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
-    for k in range(delta_theta_b.shape[1]):
-        dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
-        C, v, p = local_level_step(C, v, p, dtheta, dv, step_s)
-        if (k + 1) % every == 0:
-            _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
-
-
 @njit(cache=True, parallel=True)
 def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
     """Flat-earth specific-force strapdown per step k: ``v[k+1] = v[k] + C_mid dv_b + g h``
@@ -220,8 +205,8 @@ def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, error
     C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
     outputs = C_out, velocity_out, velocity_out, position_out
     for r in prange(C_nb0.shape[0]):
-        _local_level_run(np.int64(r), C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
-                         outputs)
+        _ned_run(np.int64(r), False, C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
+                 outputs)
     return outputs
 
 
@@ -278,8 +263,10 @@ def coning_sculling(theta, dv, previous_theta, previous_v):
 
 
 @njit(cache=True)
-def _wgs84_run(r, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
-    """Run ``r`` of :func:`wgs84`."""
+def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
+    """Run ``r`` of :func:`local_level` (``rotating`` False) or :func:`wgs84` (True): the
+    mechanizations with a NED velocity, their loop one (a function of its own: numba's
+    parallel analysis cannot follow the tuple state through a ``prange`` body)."""
     C_out, velocity_out, _, position_out = outputs
     b = r if delta_theta_b.shape[0] > 1 else 0
     gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
@@ -288,9 +275,12 @@ def _wgs84_run(r, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, error
     _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
     for k in range(delta_theta_b.shape[1]):
         theta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
-        sigma, du = coning_sculling(theta, dv, previous_theta, previous_v)
-        previous_theta, previous_v = theta, dv
-        C, v, p = wgs84_step(C, v, p, sigma, du, step_s)
+        if rotating:
+            sigma, du = coning_sculling(theta, dv, previous_theta, previous_v)
+            previous_theta, previous_v = theta, dv
+            C, v, p = wgs84_step(C, v, p, sigma, du, step_s)
+        else:
+            C, v, p = local_level_step(C, v, p, theta, dv, step_s)
         if (k + 1) % every == 0:
             _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
 
@@ -309,7 +299,8 @@ def wgs84(C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_
     C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
     outputs = C_out, velocity_out, velocity_out, position_out  # one velocity: NED
     for r in prange(C_nb0.shape[0]):
-        _wgs84_run(np.int64(r), C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs)
+        _ned_run(np.int64(r), True, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every,
+                 outputs)
     return outputs
 
 

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from navtrade import __version__, ins, trajectory
+from navtrade import __version__, _threads, ins, trajectory
 from navtrade._cache import cached
 from navtrade.analysis.metrics import RunStats, summarize
 from navtrade.config import Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
@@ -238,10 +237,9 @@ class _Envelope:
         (numpy's partition releases the GIL; each row's quantiles are its own)."""
         rows = self.kept[:, : self.kept_runs]
         blocks = np.array_split(np.arange(len(rows)), min(os.cpu_count() or 1, len(rows)))
-        with ThreadPoolExecutor(len(blocks)) as pool:
-            parts = pool.map(lambda block: np.quantile(rows[block[0] : block[-1] + 1], ENVELOPE_QUANTILES, axis=1,
-                                                       overwrite_input=True), blocks)
-            return np.concatenate(list(parts), axis=1)
+        parts = _threads.pool().map(lambda block: np.quantile(rows[block[0] : block[-1] + 1], ENVELOPE_QUANTILES,
+                                                              axis=1, overwrite_input=True), blocks)
+        return np.concatenate(list(parts), axis=1)
 
 
 def _geodetic(truth: trajectory.Truth, errors_n: np.ndarray | None = None) -> dict[str, tuple]:

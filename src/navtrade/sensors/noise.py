@@ -6,13 +6,12 @@ distributed without changing a single number, and every sweep cell sees the same
 draws (common random numbers, which makes differences between cells less noisy).
 """
 
-import functools
 import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from navtrade import _threads
 from navtrade._cache import cached
 
 STREAMS = {
@@ -70,18 +69,11 @@ def fill(seed: int, stream: str, runs: Sequence[int], out: np.ndarray, kind: str
         fill_runs(range(len(runs)))
         return out
     bounds = np.linspace(0, len(runs), workers + 1).astype(int)
-    list(_pool(os.getpid()).map(fill_runs, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
+    list(_threads.pool().map(fill_runs, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
     return out
 
 
 _THREADED_DRAWS = 20_000  # below it handing the work to the threads costs more than it saves
-
-
-@functools.cache
-def _pool(pid: int) -> ThreadPoolExecutor:
-    """The draw threads, started once per process (``pid``: a forked child has none of its
-    parent's threads): a pool per fill would cost ~0.1 ms a call."""
-    return ThreadPoolExecutor(os.cpu_count() or 1, thread_name_prefix="navtrade-draws")
 
 
 @cached(max_bytes=256 * 2**20, per_run=True)
