@@ -629,7 +629,9 @@ def parse_assignments(items: list[str] | None) -> dict[str, Any]:
 
 def _format_error(err: ValidationError) -> str:
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"])
+    # a key with a line break or another control character is shown quoted: the error stays one line
+    loc = ".".join(p if isinstance(p, str) and p.isprintable() else str(p) if isinstance(p, int) else repr(p)
+                   for p in first["loc"])
     message = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden" and loc in RENAMED_KEYS:
         return f"{loc}: renamed to {RENAMED_KEYS[loc]}"

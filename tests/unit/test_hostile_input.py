@@ -80,6 +80,15 @@ def test_load_scenario_random_overrides(overrides):
     _loads_or_refuses_in_one_line(overrides)
 
 
+@pytest.mark.parametrize("key", ["\n", "a\rb", "\x1b[31m"])
+def test_a_key_with_control_characters_is_refused_in_one_line_naming_it(key):
+    # hypothesis found {"montecarlo": {"\n": None}} printing the key's line break verbatim
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(overrides={"montecarlo": {key: None}})
+    assert "\n" not in str(err.value) and "\r" not in str(err.value) and "\x1b" not in str(err.value)
+    assert str(err.value).startswith(f"montecarlo.{key!r}: unknown key")
+
+
 @SETTINGS
 @given(st.lists(st.text(max_size=30), max_size=4))
 def test_parse_assignments_random_text(items):
