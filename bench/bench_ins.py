@@ -62,7 +62,7 @@ def ins_costs(runs):
     for name in MECHANIZATIONS:
         scenario = navtrade.load_scenario().with_overrides({"ins.mechanization": name})
         truth = mc.truth_of(scenario)
-        model = imu_model.error_model(scenario.imu, truth.imu_step_s, len(truth.delta_theta_b), scenario.montecarlo.seed,
+        model = imu_model.error_model(scenario.imu, truth.imu_step_s, scenario.montecarlo.seed,
                                       np.arange(runs))
         ins.navigate(truth, model, every=truth.step_ratio, attitude=False)  # compiled or loaded from the cache
         times, worst = [], float("nan")
@@ -122,7 +122,7 @@ def first_call_s(cache_dir):
     code = ("import time, numpy as np, navtrade; from navtrade import ins; "
             "from navtrade.experiments import montecarlo as mc; "
             "from navtrade.sensors import imu; s = navtrade.load_scenario(); t = mc.truth_of(s); "
-            "m = imu.error_model(s.imu, t.imu_step_s, len(t.delta_theta_b), 0, np.arange(1)); "
+            "m = imu.error_model(s.imu, t.imu_step_s, 0, np.arange(1)); "
             "t0 = time.perf_counter(); ins.navigate(t, m); print(time.perf_counter() - t0)")
     env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
     return float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout)

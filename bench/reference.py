@@ -23,6 +23,7 @@ import numpy as np
 from navtrade.experiments import montecarlo as mc
 from navtrade.fusion import eskf, kalman, models
 from navtrade.sensors import imu as imu_model
+from navtrade.sensors import noise
 from navtrade.sensors import scene_matching, visual_odometry
 
 G_N_MPS2 = np.array([0.0, 0.0, 9.80665])
@@ -58,20 +59,32 @@ def ins_run(mechanization, C0, v0, p0, dtheta, dv, h):
     return np.array(out)
 
 
-def imu_errors(errors, run, ideal_theta, ideal_v):
-    """The IMU increment errors of one run (sensors/imu.py's model), vectorized over its
-    steps (only a Gauss-Markov bias needs a loop): gyro and accelerometer (steps, 3), rad, m/s."""
+def raw_draws(errors, run, steps):
+    """Each noise source's draws of run ``errors.run_indices[run]``, (sources, steps, 3), drawn
+    by numpy from the run's generators: uniform for a triad's first term, normal for the others."""
+    uniform = set(errors.slots[:, 0].tolist())
+    out = np.empty((len(errors.streams), steps, 3))
+    for source, stream in enumerate(errors.streams):
+        g = noise.generator(errors.seed, stream, int(errors.run_indices[run]))
+        out[source] = g.random((steps, 3)) if source in uniform else g.standard_normal((steps, 3))
+    return out
+
+
+def imu_errors(errors, draws, run, ideal_theta, ideal_v):
+    """The IMU increment errors of one run (sensors/imu.py's model) from its raw draws
+    (:func:`raw_draws`), vectorized over its steps (only a Gauss-Markov bias needs a loop):
+    gyro and accelerometer (steps, 3), rad, m/s."""
     out = []
     for t, ideal in enumerate((ideal_theta, ideal_v)):
         uniform, white, gm_slot = errors.slots[t]
         w_h, n_sqrt_h, a, drive, sigma, h = errors.coef[t]
         e = np.broadcast_to(errors.bias_step[run, t], ideal.shape).copy()
         if uniform >= 0:
-            e += w_h * errors.draws[run, uniform]
+            e += w_h * draws[uniform]
         if white >= 0:
-            e += n_sqrt_h * errors.draws[run, white]
+            e += n_sqrt_h * draws[white]
         if gm_slot >= 0:
-            n = errors.draws[run, gm_slot]
+            n = draws[gm_slot]
             g = sigma * n[0]
             for k in range(len(n)):
                 g = g if k == 0 else a * g + drive * n[k]
@@ -122,10 +135,11 @@ def run(scenario, run_index, clock):
     samples = len(truth.output_time_s)
 
     def draws():
-        return imu_model.error_model(scenario.imu, h, len(truth.delta_theta_b), seed, runs)
+        errors = imu_model.error_model(scenario.imu, h, seed, runs)
+        return errors, raw_draws(errors, 0, len(truth.delta_theta_b))
 
-    errors = _timed(clock, "imu draws", draws)
-    gyro, accel = _timed(clock, "imu errors", imu_errors, errors, 0, truth.delta_theta_b, truth.delta_v_b)
+    errors, raw = _timed(clock, "imu draws", draws)
+    gyro, accel = _timed(clock, "imu errors", imu_errors, errors, raw, 0, truth.delta_theta_b, truth.delta_v_b)
     C0, v0, p0 = truth.mechanization.initial_state(truth)
     if model == "eskf":
         transitions = _eskf_transitions(scenario, truth)  # before the clock: generous to the reference

@@ -9,7 +9,7 @@ O(runs x output samples) instead of the (runs, steps, 3, 3) attitude history
 (docs/performance.md). Compiled on the first call of an installation and cached
 next to this file (``cache=True``); imported on first use, never by the CLI start-up.
 
-The IMU errors are added inside the loop (:func:`navtrade.sensors._imu_kernel.sample_error`):
+The IMU errors are drawn and added inside the loop (:func:`navtrade.sensors._imu_kernel.step_errors`):
 the increments integrated are ``delta + error``, so the free INS reads the truth's
 ideal increments (steps, 3) once for all runs and holds no (runs, steps, 3) error array.
 
@@ -30,7 +30,7 @@ from numba import njit, prange
 from numba.extending import register_jitable
 
 import navtrade.earth as earth
-from navtrade.sensors._imu_kernel import sample_error
+from navtrade.sensors._imu_kernel import BLOCK_STEPS, step_errors
 from navtrade.units import G0_MPS2
 
 # the Earth terms are earth.py's own functions, compiled from the same source (the
@@ -161,11 +161,10 @@ def _vector(a):
 
 
 @njit(cache=True, inline="always")
-def _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v):
+def _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v):
     """The measured increments of run ``r`` at step ``k`` (3-tuples): ideal plus the IMU
-    error model's (``e_theta``, ``e_v`` are scratch)."""
-    sample_error(errors, r, k, 0, delta_theta_b[b, k], gm_state, e_theta)
-    sample_error(errors, r, k, 1, delta_v_b[b, k], gm_state, e_v)
+    error model's (``block``, ``e_theta``, ``e_v`` are scratch)."""
+    step_errors(errors, r, k, delta_theta_b[b, k], delta_v_b[b, k], gm_state, block, e_theta, e_v)
     return ((delta_theta_b[b, k, 0] + e_theta[0], delta_theta_b[b, k, 1] + e_theta[1], delta_theta_b[b, k, 2] + e_theta[2]),
             (delta_v_b[b, k, 0] + e_v[0], delta_v_b[b, k, 1] + e_v[1], delta_v_b[b, k, 2] + e_v[2]))
 
@@ -177,11 +176,12 @@ def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b,
     C_out, velocity_out, velocity_n_out, position_out = outputs
     b = r if delta_theta_b.shape[0] > 1 else 0
     gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
+    block = np.empty((errors[2].shape[1], BLOCK_STEPS, 3))
     C, v_b, p = _pack(C_nb0[r]), _vector(velocity0_b[r]), _vector(position0_n[r])
     v_n = _vector(C_nb0[r] @ velocity0_b[r])
     _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out)
     for k in range(delta_theta_b.shape[1]):
-        dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
+        dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v)
         C, v_b, v_n, p = kinematic_step(C, v_b, v_n, p, dtheta, dv, step_s)
         if (k + 1) % every == 0:
             _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out)
@@ -270,11 +270,12 @@ def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_
     C_out, velocity_out, _, position_out = outputs
     b = r if delta_theta_b.shape[0] > 1 else 0
     gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
+    block = np.empty((errors[2].shape[1], BLOCK_STEPS, 3))
     C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0[r])
     previous_theta, previous_v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # the increment before the first: zero
     _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
     for k in range(delta_theta_b.shape[1]):
-        theta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, e_theta, e_v)
+        theta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v)
         if rotating:
             sigma, du = coning_sculling(theta, dv, previous_theta, previous_v)
             previous_theta, previous_v = theta, dv

@@ -316,13 +316,12 @@ def run_filter(truth, delta_theta_b: np.ndarray, delta_v_b: np.ndarray, model, f
         (posterior where a fix was applied).
     """
     from navtrade.fusion import eskf, kalman
-    from navtrade.sensors._imu_kernel import no_errors
 
     h, ratio, steps = truth.imu_step_s, truth.step_ratio, len(delta_theta_b)
     Qc = eskf.continuous_noise(model)
     P = np.diag(model.p0)
     n = len(model.p0)
-    state = eskf.NominalState(truth, model, 1, delta_theta_b, delta_v_b, no_errors(1))  # measured increments
+    state = eskf.NominalState(truth, model, 1, delta_theta_b, delta_v_b, None)  # measured increments
     sigma = np.empty((steps // ratio + 1, 3))
     sigma[0] = np.sqrt(np.diag(P)[:3])
     every = max(1, round(COVARIANCE_STEP_S / h))

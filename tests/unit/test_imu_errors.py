@@ -120,3 +120,32 @@ def test_lincov_refuses_the_datasheet_terms_in_one_line():
     with pytest.raises(ScenarioError) as err:
         lincov.evaluate(scenario)
     assert str(err.value).startswith("imu.gyro_scale_factor_ppm = 100.0: lincov") and "\n" not in str(err.value)
+
+
+def test_errors_drawn_in_the_loop_equal_the_model_on_numpy_draws():
+    """The compiled loop draws each source from its run's generator (numpy's PCG64 through
+    its C functions, numba's port of numpy's ziggurat) a block of steps at a time: the
+    errors equal the model's formula on ``Generator.random`` / ``standard_normal`` draws of
+    the same generators, bit for bit, over several blocks and a partial last one."""
+    from navtrade.sensors import _imu_kernel, noise
+
+    imu = Imu(grade=0.0, gyro_bias_dph=3.0, gyro_uniform_white_dph=2.0, gyro_arw_dpsh=0.5, gyro_bias_instability_dph=4.0,
+              gyro_bias_correlation_s=5.0, accel_uniform_white_ug=40.0, accel_vrw_mpsph=0.2,
+              accel_bias_instability_ug=30.0, accel_bias_correlation_s=8.0)
+    h, steps, runs = 0.01, 3 * _imu_kernel.BLOCK_STEPS + 17, np.array([4, 0, 9])
+    ideal = np.zeros((steps, 3))
+    model = imu_model.error_model(imu, h, seed=6, runs=runs)
+    measured = model.materialize(ideal, ideal)
+    for t, stream in enumerate(("gyro", "accel")):
+        (w_h, n_sqrt_h, a, drive, sigma, h_), slots = model.coef[t], model.slots[t]
+        for i, r in enumerate(runs):
+            uniform = noise.generator(6, f"{stream}_uniform", r).random((steps, 3))
+            white = noise.generator(6, f"{stream}_white", r).standard_normal((steps, 3))
+            drive_draws = noise.generator(6, f"{stream}_bias_gm", r).standard_normal((steps, 3))
+            expected = np.empty((steps, 3))
+            g = sigma * drive_draws[0]
+            for k in range(steps):
+                g = g if k == 0 else a * g + drive * drive_draws[k]
+                expected[k] = model.bias_step[i, t] + w_h * uniform[k] + n_sqrt_h * white[k] + h_ * g
+            assert (slots >= 0).all()
+            np.testing.assert_array_equal(measured[t][i], expected)

@@ -85,7 +85,7 @@ def free_ins_errors(flight: Trajectory, imu: Imu, mechanization: str, seed: int,
     """Free-INS position errors at the output samples, m, NED, (runs, samples, 3) (cached)."""
     truth = trajectory.truth_at(flight, imu.rate_hz, mechanization)
     computed = runs[:1] if _runs_identical(imu) else runs
-    model = imu_model.error_model(imu, truth.imu_step_s, len(truth.delta_theta_b), seed, computed)
+    model = imu_model.error_model(imu, truth.imu_step_s, seed, computed)
     errors = ins.model_position_errors_n(truth, model)
     return np.broadcast_to(errors, (len(runs),) + errors.shape[1:]).copy() if len(computed) < len(runs) else errors
 

@@ -3,7 +3,7 @@
 
 Per run (``prange`` over runs), over the update events ``begin..end-1``: the strapdown
 of the run's mechanization on the measured increments (ideal plus the IMU error of
-:func:`navtrade.sensors._imu_kernel.sample_error`, generated in the loop; ``wgs84``:
+:func:`navtrade.sensors._imu_kernel.step_errors`, drawn in the loop; ``wgs84``:
 coning/sculling-corrected from the previous increment, carried in the state) minus the
 bias compensation; the position errors (and bias estimates) at the output samples
 inside the segment; at the event the VO + baro update, then the SM update (gated),
@@ -24,7 +24,7 @@ Arguments (C-contiguous float64 unless said):
     latitude, longitude rad, height m), ``bias`` (runs, 2, 3) gyro rad/s and accelerometer
     m/s^2 compensation, ``gm`` (runs, 2, 3) Gauss-Markov estimates, ``vo`` (runs, 2, 2) VO
     error m and drift m/s (NED x/y), ``imu_gm`` (runs, 2, 3) the IMU model's Gauss-Markov
-    state, ``previous`` (runs, 2, 3) the last raw increments, ``predicted_n`` (runs, 3) m;
+    state, ``imu_block`` (runs, sources, BLOCK_STEPS, 3) its current block of draws, ``previous`` (runs, 2, 3) the last raw increments, ``predicted_n`` (runs, 3) m;
 ``flight``
     mechanization code, raw increments ``delta_theta_b``, ``delta_v_b`` (steps, 3) shared by
     the runs, ``step_s``, output ``ratio``, ``truth_n`` (steps + 1, 3) m and ``geodetic``
@@ -46,7 +46,7 @@ import navtrade.earth as earth
 from navtrade._strapdown import (  # importing it registers earth's functions with numba
     _apply, _matmul, _pack, _rotation, _serial, _unpack, _vector, coning_sculling, kinematic_step, local_level_step,
     wgs84_step)
-from navtrade.sensors._imu_kernel import sample_error
+from navtrade.sensors._imu_kernel import step_errors
 
 KINEMATIC, LOCAL_LEVEL, WGS84 = 0, 1, 2
 CODES = {"kinematic": KINEMATIC, "local-level": LOCAL_LEVEL, "wgs84": WGS84}
@@ -119,7 +119,7 @@ def _gain(K, y, n, dx):
 
 
 @njit(cache=True)
-def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous, error_n, bias_n, vectors):
+def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, imu_block, previous, error_n, bias_n, vectors):
     """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
     held (the Gauss-Markov estimates decaying), recording the output samples inside;
     ``vectors`` (7, 3) are scratch (allocated once per run: a thousand segments' allocations
@@ -132,8 +132,7 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
     C_t, v_t, p_t = _pack(C), _vector(v), _vector(p)
     v_n_t = _apply(C_t, v_t)  # the kinematic recursion's previous v_n
     for k in range(start, stop):
-        sample_error(errors, r, k, 0, delta_theta_b[k], imu_gm, e_theta)
-        sample_error(errors, r, k, 1, delta_v_b[k], imu_gm, e_v)
+        step_errors(errors, r, k, delta_theta_b[k], delta_v_b[k], imu_gm, imu_block, e_theta, e_v)
         for i in range(3):
             theta[i] = delta_theta_b[k, i] + e_theta[i]
             dv[i] = delta_v_b[k, i] + e_v[i]
@@ -169,7 +168,7 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previo
 @njit(cache=True, parallel=True)
 def advance(state, flight, errors, plan, records, begin, end, resume, pause):
     """Advance every run over events ``begin..end-1`` (see the module docstring)."""
-    C_all, v_all, p_all, bias_all, gm_all, vo_all, imu_gm_all, previous_all, predicted_all = state
+    C_all, v_all, p_all, bias_all, gm_all, vo_all, imu_gm_all, imu_block_all, previous_all, predicted_all = state
     mechanization, _, _, h, ratio, truth_n, geodetic, _, decay_end, has_gm = flight
     ends, vo_epoch, sm_fix, K_vo, K_sm, limit, z_vo, z_sm, accepted, n_states = plan
     error_n, bias_n = records
@@ -177,7 +176,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
         # the run's own copies (as the free INS's loops): stores through views of the batch's
         # arrays keep LLVM from holding the state in registers (2x slower)
         C, v, p, bias, gm, vo = C_all[r].copy(), v_all[r].copy(), p_all[r].copy(), bias_all[r].copy(), gm_all[r].copy(), vo_all[r].copy()
-        imu_gm, previous = imu_gm_all[r].copy(), previous_all[r].copy()
+        imu_gm, previous, imu_block = imu_gm_all[r].copy(), previous_all[r].copy(), imu_block_all[r]
         rotation, vectors = np.empty((3, 3)), np.empty((7, 3))
         work, dx, y3, y2 = np.empty(3), np.empty(n_states), np.empty(3), np.empty(2)
         if begin == 0 and not resume:
@@ -186,7 +185,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
             stop = ends[e]
             if not (resume and e == begin):
                 start = ends[e - 1] if e > 0 else 0
-                _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, previous,
+                _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, imu_block, previous,
                            error_n, bias_n, vectors)
                 for i in range(2):  # the VO error follows its drift estimate
                     vo[0, i] = vo[0, i] + vo[1, i] * ((stop - start) * h)

@@ -519,15 +519,15 @@ class NominalState:
     n_runs : runs in the batch.
     delta_theta_b, delta_v_b : (steps, 3), rad and m/s, body, raw increments shared by the
         runs (the truth's ideal ones, or a log's measured ones).
-    imu_errors : the IMU error model of the runs added to them
-        (:meth:`navtrade.sensors.imu.IncrementErrors.kernel_args`, or
-        :func:`navtrade.sensors._imu_kernel.no_errors` for measured increments).
+    imu_errors : the IMU error model of the runs added to them, drawn in the loop
+        (:class:`navtrade.sensors.imu.IncrementErrors`), or None for measured increments.
     record_biases : keep the bias estimates at every output sample.
     """
 
     def __init__(self, truth: Truth, model: NoiseModel, n_runs: int, delta_theta_b: np.ndarray, delta_v_b: np.ndarray,
-                 imu_errors: tuple, record_biases: bool = False):
+                 imu_errors: imu_model.IncrementErrors | None, record_biases: bool = False):
         from navtrade.fusion import _eskf_kernel  # numba loads on the first filter run, not at import
+        from navtrade.sensors import _imu_kernel
 
         self._kernel = _eskf_kernel
         mechanization = truth.mechanization
@@ -536,8 +536,14 @@ class NominalState:
         bias[:, 0], bias[:, 1] = model.gyro_uniform_mean_rps, model.accel_uniform_mean_mps2
         vo = np.zeros((n_runs, 2, 2))
         vo[:, 1] = model.vo_drift_mean_mps
+        # the error model (its generators live as long as this state) and each run's block of draws
+        self._imu_model = imu_errors
+        self.imu_errors = _imu_kernel.no_errors(n_runs) if imu_errors is None else imu_errors.kernel_args()
+        sources = self.imu_errors[2].shape[1]
         self.state = (_per_run(C_nb, n_runs), _per_run(velocity, n_runs), _per_run(position, n_runs), bias,
-                      np.zeros((n_runs, 2, 3)), vo, np.zeros((n_runs, 2, 3)), np.zeros((n_runs, 2, 3)), np.empty((n_runs, 3)))
+                      np.zeros((n_runs, 2, 3)), vo, np.zeros((n_runs, 2, 3)),
+                      np.empty((n_runs, sources, _imu_kernel.BLOCK_STEPS, 3)), np.zeros((n_runs, 2, 3)),
+                      np.empty((n_runs, 3)))
         h, steps = truth.imu_step_s, len(delta_theta_b)
         if model.gauss_markov is None:
             decay_mid, decay_end = np.zeros((2, 0)), np.zeros((2, 1))
@@ -551,14 +557,13 @@ class NominalState:
                        np.array(delta_v_b, dtype=float), float(h), int(truth.step_ratio),
                        np.array(truth.position_n, dtype=float), np.array(geodetic, dtype=float),
                        decay_mid, decay_end, model.gauss_markov is not None)
-        self.imu_errors = imu_errors
         samples = len(truth.output_time_s)
         self.error_n = np.full((n_runs, samples, 3), np.nan)  # every sample is written
         self.bias_n = np.empty((n_runs, samples if record_biases else 0, 2, 3))
         self.n_states = model.n_states
 
     C_nb = property(lambda self: self.state[0], doc="(runs, 3, 3), body-to-NED.")
-    predicted_n = property(lambda self: self.state[8], doc="(runs, 3), m, NED about the truth: the position where :meth:`advance` paused.")
+    predicted_n = property(lambda self: self.state[9], doc="(runs, 3), m, NED about the truth: the position where :meth:`advance` paused.")
     vo_drift_mps = property(lambda self: self.state[5][:, 1], doc="(runs, 2), m/s, NED x/y, VO drift estimate.")
 
     def advance(self, updates: Updates, begin: int, end: int, resume: bool = False, pause: bool = False) -> None:
@@ -694,9 +699,8 @@ def run(
     """
     sched = schedule(scenario)
     runs = np.asarray(runs)
-    imu = imu_model.error_model(scenario.imu, truth.imu_step_s, len(truth.delta_theta_b), scenario.montecarlo.seed, runs)
-    state = NominalState(truth, sched.noise, len(runs), truth.delta_theta_b, truth.delta_v_b, imu.kernel_args(),
-                         record_biases)
+    imu = imu_model.error_model(scenario.imu, truth.imu_step_s, scenario.montecarlo.seed, runs)
+    state = NominalState(truth, sched.noise, len(runs), truth.delta_theta_b, truth.delta_v_b, imu, record_biases)
     updates = Updates.of(scenario, truth, sched, _Errors.draw(scenario, truth, runs), in_loop=sm_fixes is not None)
     begin, resume = 0, False
     if sm_fixes is not None:

@@ -21,7 +21,7 @@ and element (a datasheet 1-sigma). g is random in both modes.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -69,32 +69,41 @@ def error_matrices(imu: Imu, terms: ImuTerms, seed: int, runs: np.ndarray) -> np
 @dataclass(frozen=True)
 class IncrementErrors:
     """The IMU error model of a batch of runs, ready for the compiled per-sample error
-    (:func:`navtrade.sensors._imu_kernel.sample_error`): the per-run constants and the raw
-    draws of every noise source, (runs, sources, steps, 3), never the (runs, steps, 3)
-    errors themselves. The flat-earth INS adds the errors inside its loop
+    (:func:`navtrade.sensors._imu_kernel.sample_error`): the per-run constants and the
+    noise sources, drawn inside the loops that use them (never a (runs, steps, 3) error
+    or draw array). The free INS adds the errors inside its loop
     (:func:`navtrade.ins.navigate`); :meth:`materialize` writes them out.
 
     Attributes
     ----------
     bias_step : (runs, 2, 3), gyro rad and accelerometer m/s: turn-on bias times h.
     scale : (runs, 2, 3, 3) scale-factor and misalignment matrices E, or (0, 2, 3, 3) without.
-    draws : (runs, sources, steps, 3) raw draws, uniform on [0, 1) or N(0, 1).
+    seed, run_indices : the Monte Carlo seed and the runs' indices (they key every draw).
+    streams : the noise stream of each source, in slot order (:data:`navtrade.sensors.noise.STREAMS`).
     slots : (2, 3) int, the source of the (uniform, white, Gauss-Markov) term of each triad, -1 if none.
     coef : (2, 6) ``w h``, ``N sqrt(h)``, ``exp(-h/T)``, ``sigma sqrt(1 - exp(-2h/T))``, ``sigma``, ``h``.
     """
 
     bias_step: np.ndarray
     scale: np.ndarray
-    draws: np.ndarray
+    seed: int
+    run_indices: np.ndarray
+    streams: tuple[str, ...]
     slots: np.ndarray
     coef: np.ndarray
+    _generators: list = field(default_factory=list, compare=False, repr=False)
 
     @property
     def runs(self) -> int:
         return self.bias_step.shape[0]
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
-        return self.bias_step, self.scale, self.draws, self.slots, self.coef
+        """The kernel's tuple (:mod:`navtrade.sensors._imu_kernel`) with fresh generators
+        (each call's draws start at the beginning of the runs' streams), valid while this
+        object lives."""
+        generators = noise.BitGenerators(self.seed, self.streams, self.run_indices)
+        self._generators.append(generators)
+        return self.bias_step, self.scale, generators.addresses, self.slots, self.coef
 
     def materialize(self, ideal_delta_theta_b: np.ndarray, ideal_delta_v_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gyro (rad) and accelerometer (m/s) increment errors (runs, steps, 3) along ideal
@@ -108,14 +117,12 @@ class IncrementErrors:
         return _imu_kernel.materialize(self.kernel_args(), lead(ideal_delta_theta_b), lead(ideal_delta_v_b))
 
 
-# the noise sources of a triad: (term, stream, kind) -> slot order in IncrementErrors.draws
-_SOURCES = (
-    (("gyro_uniform", "uniform"), ("gyro_white", "normal"), ("gyro_bias_gm", "normal")),
-    (("accel_uniform", "uniform"), ("accel_white", "normal"), ("accel_bias_gm", "normal")),
-)
+# the noise streams of a triad's (uniform, white, Gauss-Markov) terms; uniform draws are
+# Generator.random's, the others standard_normal's (navtrade.sensors._imu_kernel)
+_SOURCES = (("gyro_uniform", "gyro_white", "gyro_bias_gm"), ("accel_uniform", "accel_white", "accel_bias_gm"))
 
 
-def _error_model(bias_step, scale, amplitudes, h: float, samples: int, seed: int, runs, streams=_SOURCES) -> IncrementErrors:
+def _error_model(bias_step, scale, amplitudes, h: float, seed: int, runs, streams=_SOURCES) -> IncrementErrors:
     """Draw the sources whose amplitude is non-zero. ``amplitudes[t]`` = (uniform ``w``,
     white ``N``, Gauss-Markov ``(sigma, T)`` or None) of triad t, SI."""
     slots = np.full((2, 3), -1, dtype=np.int64)
@@ -134,10 +141,8 @@ def _error_model(bias_step, scale, amplitudes, h: float, samples: int, seed: int
             slots[t, 2] = len(used)
             coef[t, 2:] = np.exp(-h / correlation_s), sigma * np.sqrt(-np.expm1(-2.0 * h / correlation_s)), sigma, h
             used.append(streams[t][2])
-    draws = np.empty((len(runs), len(used), samples, 3))
-    for slot, (stream, kind) in enumerate(used):
-        noise.fill(seed, stream, runs, draws[:, slot], kind)
-    return IncrementErrors(np.ascontiguousarray(bias_step, dtype=float), scale, draws, slots, coef)
+    return IncrementErrors(np.ascontiguousarray(bias_step, dtype=float), scale, seed, np.asarray(runs), tuple(used),
+                           slots, coef)
 
 
 def gauss_markov(sigma: float, correlation_s: float, h: float, samples: int, seed: int, stream: str, runs) -> np.ndarray:
@@ -148,13 +153,13 @@ def gauss_markov(sigma: float, correlation_s: float, h: float, samples: int, see
     for every k. The in-run bias term of :func:`increment_errors` (times h there).
     """
     model = _error_model(np.zeros((len(runs), 2, 3)), np.zeros((0, 2, 3, 3)), ((0.0, 0.0, (sigma, correlation_s)), (0.0, 0.0, None)),
-                         h, samples, seed, runs, streams=(((None, None), (None, None), (stream, "normal")),) * 2)
+                         h, seed, runs, streams=((None, None, stream),) * 2)
     model.coef[0, 5] = 1.0  # g itself, not g h
     return model.materialize(np.zeros((samples, 3)), np.zeros((samples, 3)))[0]
 
 
-def error_model(imu: Imu, h: float, samples: int, seed: int, runs: np.ndarray) -> IncrementErrors:
-    """The IMU error model of runs ``runs`` along ``samples`` IMU samples of length ``h`` s
+def error_model(imu: Imu, h: float, seed: int, runs: np.ndarray) -> IncrementErrors:
+    """The IMU error model of runs ``runs`` at IMU samples of length ``h`` s
     (see the module docstring; :func:`increment_errors` writes its errors out)."""
     terms = resolve_terms(imu)
     bias_g, bias_a = bias_draws(imu, terms, seed, runs)
@@ -166,7 +171,7 @@ def error_model(imu: Imu, h: float, samples: int, seed: int, runs: np.ndarray) -
         (terms.gyro_uniform_white_dph * DPH, terms.gyro_arw_dpsh * DPSH, gm_g),
         (terms.accel_uniform_white_ug * UG, terms.accel_vrw_mpsph * MPSPH, gm_a),
     )
-    return _error_model(np.stack([bias_g * h, bias_a * h], axis=1), scale, amplitudes, h, samples, seed, runs)
+    return _error_model(np.stack([bias_g * h, bias_a * h], axis=1), scale, amplitudes, h, seed, runs)
 
 
 def increment_errors(
@@ -189,8 +194,7 @@ def increment_errors(
     gyro : ndarray, shape (runs, steps, 3), rad, measured minus ideal increment.
     accel : ndarray, shape (runs, steps, 3), m/s.
     """
-    samples = np.shape(ideal_delta_theta_b)[-2]
-    return error_model(imu, h, samples, seed, runs).materialize(ideal_delta_theta_b, ideal_delta_v_b)
+    return error_model(imu, h, seed, runs).materialize(ideal_delta_theta_b, ideal_delta_v_b)
 
 
 @dataclass(frozen=True)

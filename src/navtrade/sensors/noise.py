@@ -6,6 +6,8 @@ distributed without changing a single number, and every sweep cell sees the same
 draws (common random numbers, which makes differences between cells less noisy).
 """
 
+import ctypes
+import functools
 import os
 from collections.abc import Sequence
 
@@ -44,6 +46,33 @@ def epoch_generator(seed: int, stream: str, run: int, epoch: int) -> np.random.G
     of a view depend on the seed, the run and the fix number, not on the other fixes)."""
     sequence = np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], run, epoch))
     return np.random.Generator(np.random.PCG64(sequence))
+
+
+class BitGenerators:
+    """Fresh numpy PCG64 bit generators of ``streams`` x ``runs`` (the seeding of
+    :func:`generator`) for the compiled loops, which draw from them through numpy's C
+    functions (:mod:`navtrade.sensors._imu_kernel`).
+
+    Attributes
+    ----------
+    addresses : (runs, streams) uintp, the address of each generator's ``bitgen_t`` (numpy's
+        C interface of a bit generator: its state and its ``next_*`` functions); valid while
+        this object lives (it holds the generators).
+    """
+
+    def __init__(self, seed: int, streams: Sequence[str], runs: Sequence[int]):
+        self._generators = [np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], int(run))))
+                            for run in runs for stream in streams]
+        pointer = _capsule_pointer()
+        self.addresses = np.array([pointer(g.capsule, b"BitGenerator") for g in self._generators],
+                                  dtype=np.uintp).reshape(len(runs), len(streams))
+
+
+@functools.cache
+def _capsule_pointer():
+    get = ctypes.pythonapi.PyCapsule_GetPointer  # ~0.6 us; the .ctypes interface costs ~8 us a generator
+    get.restype, get.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+    return get
 
 
 def fill(seed: int, stream: str, runs: Sequence[int], out: np.ndarray, kind: str = "uniform") -> np.ndarray:
