@@ -7,7 +7,7 @@ Prints, for the paper preset (10 000 IMU steps per run):
   (``ins.navigate``, all runs at once), per mechanization, and their largest difference;
 * ``montecarlo.simulate`` (what ``navtrade run`` calls) per run by model and mechanization,
   amortized over ``--runs`` runs (the truth and the gains, shared by all runs, computed
-  first), beside the whole run of the model done one step at a time
+  first; the median of 3 calls), beside the whole run of the model done one step at a time
   (``bench/reference.py``: IMU errors, INS, each filter's predict at every sample and its
   updates; median of 3 runs, checked equal to the package's errors) and their ratio; wgs84
   against the local-level reference (there is no per-step wgs84 reference: a lower bound);
@@ -16,12 +16,13 @@ Prints, for the paper preset (10 000 IMU steps per run):
 * CLI start-up: median wall and CPU seconds of ``navtrade --help`` / ``run --help``;
 * with ``--before REV``: wall and CPU seconds of whole commands (``--commands``, default the full
   ``reproduce`` and the critical-value commands) at git revision REV, checked out in a
-  temporary ``git worktree``, and at this tree, one after the other in this run, after an untimed
-  ``run`` of each model in both trees (``WARM_UP``: their numba caches filled, so neither pays
-  compilation in the figures).
+  temporary ``git worktree``, and at this tree, in turn, ``--repeats`` times each (medians and the
+  wall-time range), after an untimed ``run`` of each model in both trees (``WARM_UP``: their numba
+  caches filled, so neither pays compilation in the figures).
 
 Usage: ``python bench/bench_ins.py [--runs 1000] [--memory-runs 1000 10000] [--before 1986420]``;
-``--before 1986420 --sections`` (no section named) times the whole commands alone.
+``--before 1986420 --sections`` (no section named) times the whole commands alone
+(``--commands ... --repeats N`` to choose them and their repeats).
 """
 
 import argparse
@@ -103,9 +104,12 @@ def simulate_cost(model, mechanization, runs):
     scenario = navtrade.load_scenario().with_overrides(
         {"fusion.model": model, "ins.mechanization": mechanization, "montecarlo.runs": runs})
     mc.simulate(scenario.with_overrides({"montecarlo.runs": 32}), keep_runs=1)
-    t = time.perf_counter()
-    mc.simulate(scenario, keep_runs=1)
-    return (time.perf_counter() - t) / runs
+    times = []
+    for _ in range(3):  # the median of 3: one call's time varies by +-30 % on a shared VM
+        t = time.perf_counter()
+        mc.simulate(scenario, keep_runs=1)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) / runs
 
 
 def peak_rss_mb(model, runs):
@@ -150,7 +154,7 @@ def command_s(src: Path, command: str) -> tuple[float, float]:
         return _timed_child([sys.executable, "-m", "navtrade", *args], env=env, cwd=out)
 
 
-def before_after(revision: str, commands) -> None:
+def before_after(revision: str, commands, repeats: int) -> None:
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "before"
@@ -160,16 +164,20 @@ def before_after(revision: str, commands) -> None:
             for src in (tree / "src", here / "src"):  # both numba caches filled before the clock starts
                 for command in WARM_UP:
                     command_s(src, command)
-            print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; load average "
-                  f"(1 min) as each command starts")
-            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s} {'load':>9s}")
+            print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; the median "
+                  f"of {repeats} runs, before and after in turn; wall range; load average (1 min) at the start")
+            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s} {'wall range s':>19s} {'load':>5s}")
             for command in commands:
-                load0 = os.getloadavg()[0]
-                wall0, cpu0 = command_s(tree / "src", command)
-                load1 = os.getloadavg()[0]
-                wall1, cpu1 = command_s(here / "src", command)
+                load = os.getloadavg()[0]
+                before, after = [], []
+                for _ in range(repeats):
+                    before.append(command_s(tree / "src", command))
+                    after.append(command_s(here / "src", command))
+                (wall0, cpu0), (wall1, cpu1) = ((statistics.median(w), statistics.median(c)) for w, c in
+                                                (zip(*before), zip(*after)))
+                spread = f"{min(w for w, _ in before):.1f}-{max(w for w, _ in before):.1f} {min(w for w, _ in after):.1f}-{max(w for w, _ in after):.1f}"
                 print(f"{command.replace(' --out {out}', ''):46s} {wall0:6.1f} {cpu0:6.1f} {wall1:6.1f} {cpu1:6.1f} "
-                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x {load0:4.1f} {load1:4.1f}")
+                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x {spread:>19s} {load:5.1f}")
         finally:
             subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(tree)], check=True)
 
@@ -180,6 +188,7 @@ def main():
     parser.add_argument("--memory-runs", type=int, nargs="*", default=[1000, 10_000])
     parser.add_argument("--before", help=f"git revision to time whole commands against (the pre-issue-13 one: {BEFORE})")
     parser.add_argument("--commands", nargs="*", default=list(COMMANDS), help="navtrade commands for --before")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each command for --before (medians)")
     parser.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=SECTIONS, help="what to measure")
     opts = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {opts.runs} runs")
@@ -199,7 +208,7 @@ def main():
             wall, cpu = startup_s(args)
             print(f"navtrade {' '.join(args):11s} start-up: median wall {wall:.3f} s, cpu {cpu:.3f} s (9 runs)")
     if opts.before:
-        before_after(opts.before, opts.commands)
+        before_after(opts.before, opts.commands, opts.repeats)
 
 
 def ins_table(runs):

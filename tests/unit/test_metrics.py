@@ -46,9 +46,9 @@ def test_envelope_equals_numpy_bit_for_bit(monkeypatch):
     horizontal_sum, abs_sum = np.zeros(1001), np.zeros((1001, 3))
     for errors_n in chunks:
         envelope.add(errors_n)
-        horizontal_sum += np.hypot(errors_n[..., 0], errors_n[..., 1]).sum(axis=0)
+        horizontal_sum += np.sqrt(errors_n[..., 0] ** 2 + errors_n[..., 1] ** 2).sum(axis=0)
         abs_sum += np.abs(errors_n).sum(axis=0)
-    kept = np.hypot(*np.concatenate(chunks)[:10, :, :2].transpose(2, 0, 1)).astype(np.float32)
+    kept = np.sqrt((np.concatenate(chunks)[:10, :, :2] ** 2).sum(axis=2)).astype(np.float32)
     # the same operations in the same order: exact
     np.testing.assert_array_equal(envelope.sum_m, horizontal_sum)
     np.testing.assert_array_equal(envelope.abs_sum_n, abs_sum)

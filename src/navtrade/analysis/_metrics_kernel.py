@@ -105,7 +105,8 @@ _ENVELOPE_BLOCK = 256  # samples a thread takes at a time: each run's part of th
 def envelope_add(errors_n, horizontal_sum_m, abs_sum_n, kept, column):
     """Add a chunk of position errors ``errors_n`` (runs, samples, 3), m, NED, to the
     per-time sums over runs: ``horizontal_sum_m`` (samples,) of the horizontal error
-    ``hypot(e_x, e_y)`` and ``abs_sum_n`` (samples, 3) of ``|e|``; write the horizontal
+    ``sqrt(e_x^2 + e_y^2)`` (as :func:`run_stats`; ``hypot`` cost 27 ns a value here, 3/4 of
+    the pass, for a rescaling against overflow that errors under 1e150 m do not need) and ``abs_sum_n`` (samples, 3) of ``|e|``; write the horizontal
     errors of the first runs that fit into ``kept[:, column:]`` (samples, kept runs, float32).
     Returns how many runs were written.
 
@@ -123,7 +124,7 @@ def envelope_add(errors_n, horizontal_sum_m, abs_sum_n, kept, column):
         for r in range(runs):
             for s in range(lo, hi):
                 x, y, z = errors_n[r, s, 0], errors_n[r, s, 1], errors_n[r, s, 2]
-                horizontal = np.hypot(x, y)
+                horizontal = np.sqrt(x * x + y * y)
                 if r < taken:
                     kept[s, column + r] = horizontal
                 # from zero: 0 + v is v for the values >= 0 (or NaN) summed here, as numpy's first term
