@@ -18,7 +18,7 @@ Prints, for the paper preset (10 000 IMU steps per run):
   ``reproduce`` and the critical-value commands) at git revision REV, checked out in a
   temporary ``git worktree``, and at this tree, in turn, ``--repeats`` times each (medians and the
   wall-time range), after an untimed ``run`` of each model in both trees (``WARM_UP``: their numba
-  caches filled, so neither pays compilation in the figures).
+  caches filled, and their bytecode, so neither pays compilation in the figures).
 
 Usage: ``python bench/bench_ins.py [--runs 1000] [--memory-runs 1000 10000] [--before 1986420]``;
 ``--before 1986420 --sections`` (no section named) times the whole commands alone
@@ -154,6 +154,14 @@ def command_s(src: Path, command: str) -> tuple[float, float]:
         return _timed_child([sys.executable, "-m", "navtrade", *args], env=env, cwd=out)
 
 
+def _compile_bytecode(src: Path) -> None:
+    """Write the ``.pyc`` files of a tree, as a first import does where Python may write them
+    (a shell with ``PYTHONDONTWRITEBYTECODE`` set would otherwise compile every module of the
+    package in every process: ~0.2-0.3 s of each command's start-up here)."""
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(src)], check=True, env=env)
+
+
 def before_after(revision: str, commands, repeats: int) -> None:
     here = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
@@ -162,6 +170,7 @@ def before_after(revision: str, commands, repeats: int) -> None:
                        capture_output=True)
         try:
             for src in (tree / "src", here / "src"):  # both numba caches filled before the clock starts
+                _compile_bytecode(src)
                 for command in WARM_UP:
                     command_s(src, command)
             print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; the median "
@@ -204,6 +213,7 @@ def main():
             cold, warm = first_call_s(cache_dir), first_call_s(cache_dir)
         print(f"\nfirst INS call in a fresh process: {cold:.2f} s with an empty numba cache (compiling), {warm:.2f} s cached")
     if "startup" in opts.sections:
+        _compile_bytecode(Path(__file__).resolve().parents[1] / "src")
         for args in (["--help"], ["run", "--help"]):
             wall, cpu = startup_s(args)
             print(f"navtrade {' '.join(args):11s} start-up: median wall {wall:.3f} s, cpu {cpu:.3f} s (9 runs)")
