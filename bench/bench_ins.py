@@ -14,6 +14,8 @@ Prints, for the paper preset (10 000 IMU steps per run):
 * peak memory (RSS) of ``navtrade run`` in a fresh process per model and run count;
 * compile time on the first call (empty numba cache) against a cached first call;
 * CLI start-up: median wall and CPU seconds of ``navtrade --help`` / ``run --help``;
+* beside the timings, the share of CPU time the hypervisor stole meanwhile (/proc/stat): on
+  this 2-vCPU VM it has ranged from 0 to ~30 %, and a parallel loop slows by what its cores lose;
 * with ``--before REV``: wall and CPU seconds of whole commands (``--commands``, default the full
   ``reproduce`` and the critical-value commands) at git revision REV, checked out in a
   temporary ``git worktree``, and at this tree, in turn, ``--repeats`` times each (medians and the
@@ -154,6 +156,24 @@ def command_s(src: Path, command: str) -> tuple[float, float]:
         return _timed_child([sys.executable, "-m", "navtrade", *args], env=env, cwd=out)
 
 
+def _cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs from /proc/stat (Linux), or None."""
+    try:
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return fields[7] if len(fields) > 7 else 0, sum(fields[:8])
+
+
+def steal_percent(start: tuple[int, int] | None) -> str:
+    """The share of CPU time the hypervisor took from this VM since ``start`` (:func:`_cpu_ticks`):
+    on a shared VM a parallel loop slows by what its cores lose, a serial one by less."""
+    end = _cpu_ticks()
+    if start is None or end is None or end[1] == start[1]:
+        return "n/a"
+    return f"{100 * (end[0] - start[0]) / (end[1] - start[1]):.0f} %"
+
+
 def _compile_bytecode(src: Path) -> None:
     """Write the ``.pyc`` files of a tree, as a first import does where Python may write them
     (a shell with ``PYTHONDONTWRITEBYTECODE`` set would otherwise compile every module of the
@@ -174,10 +194,12 @@ def before_after(revision: str, commands, repeats: int) -> None:
                 for command in WARM_UP:
                     command_s(src, command)
             print(f"\nwhole commands, wall / CPU s: before = {revision} (git worktree), after = this tree; the median "
-                  f"of {repeats} runs, before and after in turn; wall range; load average (1 min) at the start")
-            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s} {'wall range s':>19s} {'load':>5s}")
+                  f"of {repeats} runs, before and after in turn; wall range; load average (1 min) at the start; "
+                  f"CPU time stolen by the hypervisor")
+            print(f"{'command':46s} {'before s':>13s} {'after s':>13s} {'speed-up':>13s} {'wall range s':>19s} {'load':>5s} "
+                  f"{'steal':>6s}")
             for command in commands:
-                load = os.getloadavg()[0]
+                load, ticks = os.getloadavg()[0], _cpu_ticks()
                 before, after = [], []
                 for _ in range(repeats):
                     before.append(command_s(tree / "src", command))
@@ -186,7 +208,7 @@ def before_after(revision: str, commands, repeats: int) -> None:
                                                 (zip(*before), zip(*after)))
                 spread = f"{min(w for w, _ in before):.1f}-{max(w for w, _ in before):.1f} {min(w for w, _ in after):.1f}-{max(w for w, _ in after):.1f}"
                 print(f"{command.replace(' --out {out}', ''):46s} {wall0:6.1f} {cpu0:6.1f} {wall1:6.1f} {cpu1:6.1f} "
-                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x {spread:>19s} {load:5.1f}")
+                      f"{wall0 / wall1:5.1f}x {cpu0 / cpu1:5.1f}x {spread:>19s} {load:5.1f} {steal_percent(ticks):>6s}")
         finally:
             subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(tree)], check=True)
 
@@ -231,14 +253,18 @@ def ins_table(runs):
 def run_table(runs):
     print(f"\nnavtrade run (montecarlo.simulate) per run, amortized over {runs} runs, against the model "
           "run one step at a time (bench/reference.py; wgs84 against the local-level reference)")
-    print(f"{'model':12s} {'mechanization':14s} {'reference ms':>13s} {'ms/run':>8s} {'ratio':>8s} {'max |dp| m':>11s}")
+    print(f"{'model':12s} {'mechanization':14s} {'reference ms':>13s} {'ms/run':>8s} {'ratio':>8s} {'max |dp| m':>11s} "
+          f"{'steal':>6s}")
     for model in MODELS:
+        ticks = _cpu_ticks()
         references = {name: model_reference(model, name) for name in MECHANIZATIONS if name != "wgs84"}
         references["wgs84"] = (references["local-level"][0], float("nan"))
         for name in MECHANIZATIONS:
             cost = simulate_cost(model, name, runs)
             ref, worst = references[name]
-            print(f"{model:12s} {name:14s} {1e3 * ref:13.1f} {1e3 * cost:8.2f} {ref / cost:8.0f} {worst:11.2e}")
+            print(f"{model:12s} {name:14s} {1e3 * ref:13.1f} {1e3 * cost:8.2f} {ref / cost:8.0f} {worst:11.2e} "
+                  f"{steal_percent(ticks):>6s}")
+            ticks = _cpu_ticks()
 
 
 def memory_table(run_counts):
