@@ -30,7 +30,7 @@ from numba import njit, prange
 from numba.extending import register_jitable
 
 import navtrade.earth as earth
-from navtrade.sensors._imu_kernel import BLOCK_STEPS, step_errors
+from navtrade.sensors._imu_kernel import block_shape, step_errors
 from navtrade.units import G0_MPS2
 
 # the Earth terms are earth.py's own functions, compiled from the same source (the
@@ -176,7 +176,7 @@ def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b,
     C_out, velocity_out, velocity_n_out, position_out = outputs
     b = r if delta_theta_b.shape[0] > 1 else 0
     gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
-    block = np.empty((errors[2].shape[1], BLOCK_STEPS, 3))
+    block = np.empty(block_shape(errors))
     C, v_b, p = _pack(C_nb0[r]), _vector(velocity0_b[r]), _vector(position0_n[r])
     v_n = _vector(C_nb0[r] @ velocity0_b[r])
     _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out)
@@ -270,7 +270,7 @@ def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_
     C_out, velocity_out, _, position_out = outputs
     b = r if delta_theta_b.shape[0] > 1 else 0
     gm_state, e_theta, e_v = np.zeros((2, 3)), np.empty(3), np.empty(3)
-    block = np.empty((errors[2].shape[1], BLOCK_STEPS, 3))
+    block = np.empty(block_shape(errors))
     C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0[r])
     previous_theta, previous_v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # the increment before the first: zero
     _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)

@@ -106,8 +106,9 @@ def envelope_add(errors_n, horizontal_sum_m, abs_sum_n, kept, column):
     """Add a chunk of position errors ``errors_n`` (runs, samples, 3), m, NED, to the
     per-time sums over runs: ``horizontal_sum_m`` (samples,) of the horizontal error
     ``sqrt(e_x^2 + e_y^2)`` (as :func:`run_stats`; ``hypot`` cost 27 ns a value here, 3/4 of
-    the pass, for a rescaling against overflow that errors under 1e150 m do not need) and ``abs_sum_n`` (samples, 3) of ``|e|``; write the horizontal
-    errors of the first runs that fit into ``kept[:, column:]`` (samples, kept runs, float32).
+    the pass, for a rescaling against overflow that errors under 1e150 m do not need) and
+    ``abs_sum_n`` (samples, 3) of ``|e|``; write the horizontal errors of the first runs that
+    fit into ``kept[:, column:]`` (samples, kept runs, float32).
     Returns how many runs were written.
 
     Bit for bit the numpy of ``montecarlo._Envelope``: ``x.sum(axis=0)`` over the chunk's

@@ -24,7 +24,8 @@ Arguments (C-contiguous float64 unless said):
     latitude, longitude rad, height m), ``bias`` (runs, 2, 3) gyro rad/s and accelerometer
     m/s^2 compensation, ``gm`` (runs, 2, 3) Gauss-Markov estimates, ``vo`` (runs, 2, 2) VO
     error m and drift m/s (NED x/y), ``imu_gm`` (runs, 2, 3) the IMU model's Gauss-Markov
-    state, ``imu_block`` (runs, sources, BLOCK_STEPS, 3) its current block of draws, ``previous`` (runs, 2, 3) the last raw increments, ``predicted_n`` (runs, 3) m;
+    state, ``imu_block`` (runs, sources, BLOCK_STEPS, 3) its current block of draws,
+    ``previous`` (runs, 2, 3) the last raw increments, ``predicted_n`` (runs, 3) m;
 ``flight``
     mechanization code, raw increments ``delta_theta_b``, ``delta_v_b`` (steps, 3) shared by
     the runs, ``step_s``, output ``ratio``, ``truth_n`` (steps + 1, 3) m and ``geodetic``

@@ -539,10 +539,9 @@ class NominalState:
         # the error model (its generators live as long as this state) and each run's block of draws
         self._imu_model = imu_errors
         self.imu_errors = _imu_kernel.no_errors(n_runs) if imu_errors is None else imu_errors.kernel_args()
-        sources = self.imu_errors[2].shape[1]
         self.state = (_per_run(C_nb, n_runs), _per_run(velocity, n_runs), _per_run(position, n_runs), bias,
                       np.zeros((n_runs, 2, 3)), vo, np.zeros((n_runs, 2, 3)),
-                      np.empty((n_runs, sources, _imu_kernel.BLOCK_STEPS, 3)), np.zeros((n_runs, 2, 3)),
+                      np.empty((n_runs, *_imu_kernel.block_shape(self.imu_errors))), np.zeros((n_runs, 2, 3)),
                       np.empty((n_runs, 3)))
         h, steps = truth.imu_step_s, len(delta_theta_b)
         if model.gauss_markov is None:

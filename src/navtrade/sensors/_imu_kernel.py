@@ -26,8 +26,8 @@ The draws are made in the loop, through numpy's own bit generators (the C functi
 their ``bitgen_t``, numpy's documented interface for compiled code) and numba's port of numpy's ziggurat
 (``random_standard_normal``): the numbers of ``Generator.random`` and
 ``Generator.standard_normal`` on the same generators, bit for bit
-(``tests/unit/test_sensors.py``). Each source is drawn a block of :data:`BLOCK_STEPS`
-steps at a time into a per-run scratch ``block`` (sources, BLOCK_STEPS, 3), so the calls
+(``tests/unit/test_imu_errors.py``). Each source is drawn a block of :data:`BLOCK_STEPS`
+steps at a time into a per-run scratch ``block`` (:func:`block_shape`), so the calls
 into numpy stay out of the strapdown arithmetic; the steps of a run must be taken in
 order, once (a tuple's generators are fresh from ``kernel_args``).
 
@@ -40,7 +40,7 @@ this file, delete its ``__pycache__/_strapdown.*`` files.
 import numpy as np
 from numba import njit, prange
 from numba.core import cgutils, types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, register_jitable
 from numba.np.random.distributions import random_standard_normal
 from numba.np.random.generator_core import next_double
 
@@ -52,6 +52,12 @@ def no_errors(runs: int) -> tuple[np.ndarray, ...]:
     """The error model of ``runs`` runs whose increments are already measured: all zero."""
     return (np.zeros((runs, 2, 3)), np.zeros((0, 2, 3, 3)), np.zeros((runs, 0), dtype=np.uintp),
             np.full((2, 3), -1, dtype=np.int64), np.zeros((2, 6)))
+
+
+@register_jitable
+def block_shape(errors) -> tuple[int, int, int]:
+    """The shape of a run's scratch block of draws: (sources, BLOCK_STEPS, 3)."""
+    return errors[2].shape[1], BLOCK_STEPS, 3
 
 
 _BIT_GENERATOR = types.NumPyRandomBitGeneratorType("bit_generator")
@@ -141,7 +147,7 @@ def materialize(errors, ideal_theta, ideal_v):
     gyro, accel = np.empty((runs, steps, 3)), np.empty((runs, steps, 3))
     for r in prange(runs):
         b = np.int64(r) if ideal_theta.shape[0] > 1 else np.int64(0)  # one type: a prange index may be unsigned
-        gm_state, scratch = np.zeros((2, 3)), np.empty((errors[2].shape[1], BLOCK_STEPS, 3))
+        gm_state, scratch = np.zeros((2, 3)), np.empty(block_shape(errors))
         for k in range(steps):
             step_errors(errors, r, k, ideal_theta[b, k], ideal_v[b, k], gm_state, scratch, gyro[r, k], accel[r, k])
     return gyro, accel

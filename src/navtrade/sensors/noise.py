@@ -36,16 +36,20 @@ STREAMS = {
 }
 
 
+def _pcg64(seed: int, stream: str, *key: int) -> np.random.PCG64:
+    """The bit generator of ``SeedSequence(seed, spawn_key=(stream, *key))``: the one seeding."""
+    return np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], *key)))
+
+
 def generator(seed: int, stream: str, run: int) -> np.random.Generator:
     """The generator of one noise source in one Monte Carlo run."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], run))))
+    return np.random.Generator(_pcg64(seed, stream, run))
 
 
 def epoch_generator(seed: int, stream: str, run: int, epoch: int) -> np.random.Generator:
     """The generator of one noise source in one run at one epoch (SM images: the draws
     of a view depend on the seed, the run and the fix number, not on the other fixes)."""
-    sequence = np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], run, epoch))
-    return np.random.Generator(np.random.PCG64(sequence))
+    return np.random.Generator(_pcg64(seed, stream, run, epoch))
 
 
 class BitGenerators:
@@ -61,8 +65,7 @@ class BitGenerators:
     """
 
     def __init__(self, seed: int, streams: Sequence[str], runs: Sequence[int]):
-        self._generators = [np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[stream], int(run))))
-                            for run in runs for stream in streams]
+        self._generators = [_pcg64(seed, stream, int(run)) for run in runs for stream in streams]
         pointer = _capsule_pointer()
         self.addresses = np.array([pointer(g.capsule, b"BitGenerator") for g in self._generators],
                                   dtype=np.uintp).reshape(len(runs), len(streams))
