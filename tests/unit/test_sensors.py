@@ -57,6 +57,33 @@ def test_draws_depend_only_on_seed_stream_and_run():
     assert not np.array_equal(noise.draw(7, "vo", [0], (5,)), a[:1])
 
 
+@pytest.mark.parametrize("indices", [
+    np.array([0, 5, 6, 40, 9999]),  # increasing: drawn in place
+    np.array([7, 3, 3, 5000]),  # unordered, repeated
+    np.array([[1, 3000, -1], [0, 2, 4], [9999, -1, -1]]),  # per run, -1 past the flight (read as 0)
+])
+def test_draws_at_samples_skip_nothing_they_return(indices):
+    # advancing PCG64 over the draws in between gives the stream's own numbers, bit for bit
+    # (10 000 samples: few enough fixes that draw_at skips, see noise._ADVANCED_DRAW_COST)
+    runs = [4, 0, 9]
+    assert indices.shape[-1] * noise._ADVANCED_DRAW_COST < 10_000 * 3
+    stream = noise.draw(5, "sm_outlier", runs, (10_000, 3))
+    skipped = noise.draw_at(5, "sm_outlier", runs, indices, (10_000, 3), shared=False)
+    at = np.broadcast_to(np.maximum(indices, 0), (len(runs), indices.shape[-1]))
+    np.testing.assert_array_equal(skipped, np.take_along_axis(stream, at[..., None], axis=1))
+    np.testing.assert_array_equal(noise.draw_at(5, "sm_outlier", runs, indices, (10_000, 3)), skipped)
+
+
+@pytest.mark.parametrize("distribution,outliers", [("uniform", 0.0), ("uniform", 0.3), ("gaussian", 0.3)])
+def test_sm_errors_of_one_pass_are_those_of_sweeps(distribution, outliers):
+    sm = SceneMatching(interval_s=100.0, accuracy_m=30.0, distribution=distribution,
+                       outlier_probability=outliers, outlier_error_m=500.0)
+    idx = scene_matching.fix_indices(sm, 0.1, 10001)
+    runs = np.arange(3, 7)
+    np.testing.assert_array_equal(scene_matching.sm_errors(sm, idx, 10001, 3, runs, shared=False),
+                                  scene_matching.sm_errors(sm, idx, 10001, 3, runs))
+
+
 def test_increment_statistics_are_the_moments_of_the_increment_errors():
     import navtrade
     from navtrade.sensors import imu as imu_model

@@ -121,7 +121,8 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
     With ``sm.source = "images"`` (scene matching in the loop, :mod:`navtrade.scenematch.inloop`)
     ``fix_records``, when given, receives each batch's per-fix table.
     ``cached=False`` keeps nothing (a single pass over all runs, as ``navtrade run``,
-    would only fill the caches with chunks it never reads again).
+    would only fill the caches with chunks it never reads again), and draws only the SM
+    fixes' random numbers where that is cheaper.
     """
     if scenario.sm.source == "images" and scenario.fusion.model != "mems":
         from navtrade.scenematch import inloop
@@ -137,7 +138,7 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
     truth = truth_of(scenario)
     track_n = truth.position_n[:: truth.step_ratio]
     stage1 = vo_stage_of(scenario, runs) if cached else None
-    return models.fuse(scenario, ins_errors_n, runs, stage1, track_n=track_n)
+    return models.fuse(scenario, ins_errors_n, runs, stage1, track_n=track_n, shared_draws=cached)
 
 
 def run_stats(scenario: Scenario, progress: Progress | None = None) -> RunStats:
@@ -233,13 +234,22 @@ class _Envelope:
         self.count += len(errors_n)
 
     def quantiles(self) -> np.ndarray:
-        """(quantiles, samples), m: rows partitioned in place, a block of rows per core
-        (numpy's partition releases the GIL; each row's quantiles are its own)."""
+        """(quantiles, samples), m: rows sorted in place, then their quantiles, a block of rows
+        per core (numpy's sort releases the GIL; each row's quantiles are its own).
+
+        Sorting first changes no value (a quantile is a function of the order statistics) and
+        costs a third of the pass: numpy sorts float32 rows with SIMD, while ``np.quantile``'s
+        partition at six order statistics runs scalar (10001 rows of 838 runs: 58 ms to sort,
+        15 ms for the quantiles of sorted rows, 200 ms for the quantiles unsorted, one core)."""
         rows = self.kept[:, : self.kept_runs]
         blocks = np.array_split(np.arange(len(rows)), min(os.cpu_count() or 1, len(rows)))
-        parts = _threads.pool().map(lambda block: np.quantile(rows[block[0] : block[-1] + 1], ENVELOPE_QUANTILES,
-                                                              axis=1, overwrite_input=True), blocks)
-        return np.concatenate(list(parts), axis=1)
+
+        def block_quantiles(block: np.ndarray) -> np.ndarray:
+            part = rows[block[0] : block[-1] + 1]
+            part.sort(axis=1)
+            return np.quantile(part, ENVELOPE_QUANTILES, axis=1, overwrite_input=True)
+
+        return np.concatenate(list(_threads.pool().map(block_quantiles, blocks)), axis=1)
 
 
 def _geodetic(truth: trajectory.Truth, errors_n: np.ndarray | None = None) -> dict[str, tuple]:

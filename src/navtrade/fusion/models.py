@@ -174,6 +174,7 @@ def fuse(
     vo_stage_n: np.ndarray | None = None,
     sm_observe: SmObserver | None = None,
     track_n: np.ndarray | None = None,
+    shared_draws: bool = True,
 ) -> np.ndarray:
     """Fused position errors of ``scenario.fusion.model`` (not ``eskf``).
 
@@ -187,6 +188,8 @@ def fuse(
         the epochs are then filtered one after the other (the gains stay shared).
     track_n : ndarray, shape (samples, >= 2), m, NED, true positions at the output
         samples (the ``distance`` VO model reads them).
+    shared_draws : keep the SM stream's draws of every sample for the next call (sweeps);
+        False for runs evaluated once (:func:`navtrade.sensors.scene_matching.sm_errors`).
 
     Returns
     -------
@@ -210,6 +213,6 @@ def fuse(
         raise ValueError(f"fusion.model = {model!r}: the linear models are {', '.join(LINEAR_MODELS)}")
     # the SM filter is horizontal: the vertical passes through
     if sm_observe is None:
-        fixes = scene_matching.sm_errors(scenario.sm, sm.indices, samples, seed, runs)
+        fixes = scene_matching.sm_errors(scenario.sm, sm.indices, samples, seed, runs, shared_draws)
         return apply_filter(spec, step, sm, prior, fixes, scenario.fusion.sm_gate_sigma)
     return apply_filter(spec, step, sm, prior, None, observe=sm_observe)

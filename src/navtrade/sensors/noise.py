@@ -108,6 +108,53 @@ def fill(seed: int, stream: str, runs: Sequence[int], out: np.ndarray, kind: str
 _THREADED_DRAWS = 20_000  # below it handing the work to the threads costs more than it saves
 
 
+_ADVANCED_DRAW_COST = 800
+"""What a draw through ``PCG64.advance`` costs in draws skipped: ~2 us for the advance and
+the draw against ~2.6 ns a draw of a fill (this machine)."""
+
+
+def draw_at(
+    seed: int,
+    stream: str,
+    runs: Sequence[int],
+    indices: np.ndarray,
+    shape: tuple[int, int],
+    kind: str = "uniform",
+    shared: bool = True,
+) -> np.ndarray:
+    """The draws of the per-sample stream ``draw(seed, stream, runs, shape, kind)`` (shape
+    (samples, width)) at the sample ``indices``: (fixes,) shared by the runs or (runs,
+    fixes) per run, -1 read as 0; returns (runs, fixes, width).
+
+    ``shared``: the whole stream is drawn and cached (sweep cells that differ in the
+    indices read it again). Otherwise, for uniform draws fewer than
+    :data:`_ADVANCED_DRAW_COST` times the stream's, only those are drawn: a uniform double
+    is one 64-bit output of PCG64, so each run's generator is advanced (``PCG64.advance``)
+    over the draws in between, and the numbers are the stream's, bit for bit (a normal
+    draw takes a varying count of outputs).
+    """
+    samples, width = shape
+    at = np.maximum(indices, 0)
+    if shared or kind != "uniform" or at.shape[-1] * _ADVANCED_DRAW_COST >= samples * width:
+        stream_draws = draw(seed, stream, runs, shape, kind)
+        return stream_draws[:, at] if at.ndim == 1 else np.take_along_axis(stream_draws, at[..., None], axis=1)
+    out = np.empty((len(runs), at.shape[-1], width))
+    increasing = at.ndim == 1 and bool(np.all(np.diff(at) > 0))  # aligned fixes: drawn in place
+    for i, run in enumerate(runs):
+        bits = _pcg64(seed, stream, int(run))
+        uniform = np.random.Generator(bits).random
+        wanted, where = (at, None) if increasing else np.unique(at if at.ndim == 1 else at[i], return_inverse=True)
+        drawn = out[i] if increasing else np.empty((len(wanted), width))
+        position = 0  # draws taken so far
+        for j, sample in enumerate(wanted.tolist()):
+            bits.advance(sample * width - position)
+            uniform(out=drawn[j])
+            position = (sample + 1) * width
+        if not increasing:
+            out[i] = drawn[where]
+    return out
+
+
 @cached(max_bytes=256 * 2**20, per_run=True)
 def draw(
     seed: int,

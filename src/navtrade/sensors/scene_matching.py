@@ -7,7 +7,8 @@ sigma = accuracy_m / sqrt(12)) or N(0, (accuracy_m / sqrt(12))^2) for ``gaussian
 error is uniform over +-outlier_error_m / 2 instead.
 
 Draws are made for every output sample and picked at the fix samples, so sweeps
-over the interval share their random numbers.
+over the interval share their random numbers (a single pass may draw the fixes' alone:
+the same numbers, :func:`navtrade.sensors.noise.draw_at`).
 """
 
 import numpy as np
@@ -41,25 +42,22 @@ def run_fix_indices(sm: SceneMatching, step_s: float, samples: int, seed: int, r
     return np.where(idx < samples, idx, -1)
 
 
-def _at(draws: np.ndarray, indices: np.ndarray) -> np.ndarray:
-    """Draws (runs, samples, c) at shared (fixes,) or per-run (runs, fixes) indices."""
-    if indices.ndim == 1:
-        return draws[:, indices]
-    return np.take_along_axis(draws, np.maximum(indices, 0)[..., None], axis=1)
-
-
-def sm_errors(sm: SceneMatching, indices: np.ndarray, samples: int, seed: int, runs: np.ndarray) -> np.ndarray:
+def sm_errors(
+    sm: SceneMatching, indices: np.ndarray, samples: int, seed: int, runs: np.ndarray, shared: bool = True
+) -> np.ndarray:
     """Horizontal fix errors, m, NED x/y, shape (runs, fixes, 2).
 
     ``indices``: fix sample indices shared by all runs (fixes,) or per run (runs, fixes).
+    ``shared``: the draws of every sample are kept for other calls (sweeps over the
+    interval); False draws only the fixes' where that is cheaper (:func:`noise.draw_at`).
     """
     if sm.distribution == "uniform":
-        unit = _at(noise.draw(seed, "sm", runs, (samples, 2)), indices) - 0.5
+        unit = noise.draw_at(seed, "sm", runs, indices, (samples, 2), shared=shared) - 0.5
     else:
-        unit = _at(noise.draw(seed, "sm", runs, (samples, 2), kind="normal"), indices) / np.sqrt(12.0)
+        unit = noise.draw_at(seed, "sm", runs, indices, (samples, 2), "normal", shared) / np.sqrt(12.0)
     errors = sm.accuracy_m * unit
     if sm.outlier_probability > 0:
-        draws = _at(noise.draw(seed, "sm_outlier", runs, (samples, 3)), indices)
+        draws = noise.draw_at(seed, "sm_outlier", runs, indices, (samples, 3), shared=shared)
         outlier = draws[..., :1] < sm.outlier_probability
         errors = np.where(outlier, sm.outlier_error_m * (draws[..., 1:] - 0.5), errors)
     return errors
