@@ -149,3 +149,20 @@ def test_errors_drawn_in_the_loop_equal_the_model_on_numpy_draws():
                 expected[k] = model.bias_step[i, t] + w_h * uniform[k] + n_sqrt_h * white[k] + h_ * g
             assert (slots >= 0).all()
             np.testing.assert_array_equal(measured[t][i], expected)
+
+
+def test_kernel_args_hold_their_generators():
+    """The addresses of a kernel tuple stay valid once its error model is gone: the address
+    array's buffer holds the generators (freed generators would make the loop read freed
+    memory: other numbers, or a crash)."""
+    import gc
+
+    from navtrade.sensors import _imu_kernel
+
+    imu = Imu(grade=0.0, gyro_uniform_white_dph=2.0, gyro_arw_dpsh=0.5, accel_uniform_white_ug=40.0)
+    ideal = np.zeros((1, 2 * _imu_kernel.BLOCK_STEPS, 3))
+    expected = imu_model.error_model(imu, 0.01, seed=2, runs=np.arange(3)).materialize(ideal, ideal)
+    args = imu_model.error_model(imu, 0.01, seed=2, runs=np.arange(3)).kernel_args()
+    gc.collect()
+    for got, want in zip(_imu_kernel.materialize(args, ideal, ideal), expected):
+        np.testing.assert_array_equal(got, want)

@@ -15,7 +15,7 @@ An error model is the tuple ``(bias_step, scale, generators, slots, coef)``
     the error matrix E;
 ``generators`` (runs, sources) uintp
     the address of the ``bitgen_t`` (numpy's C interface) of each run's PCG64 bit generator
-    of each noise source (:class:`navtrade.sensors.noise.BitGenerators`:
+    of each noise source (:func:`navtrade.sensors.noise.bit_generators`:
     ``SeedSequence(seed, spawn_key=(stream, run))``);
 ``slots`` (2, 3) int
     the source of the uniform, white and Gauss-Markov term of a triad, -1 if absent;

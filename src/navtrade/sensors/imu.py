@@ -21,7 +21,7 @@ and element (a datasheet 1-sigma). g is random in both modes.
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -91,7 +91,6 @@ class IncrementErrors:
     streams: tuple[str, ...]
     slots: np.ndarray
     coef: np.ndarray
-    _generators: list = field(default_factory=list, compare=False, repr=False)
 
     @property
     def runs(self) -> int:
@@ -99,11 +98,8 @@ class IncrementErrors:
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
         """The kernel's tuple (:mod:`navtrade.sensors._imu_kernel`) with fresh generators
-        (each call's draws start at the beginning of the runs' streams), valid while this
-        object lives."""
-        generators = noise.BitGenerators(self.seed, self.streams, self.run_indices)
-        self._generators.append(generators)
-        return self.bias_step, self.scale, generators.addresses, self.slots, self.coef
+        (each call's draws start at the beginning of the runs' streams; the tuple holds them)."""
+        return self.bias_step, self.scale, noise.bit_generators(self.seed, self.streams, self.run_indices), self.slots, self.coef
 
     def materialize(self, ideal_delta_theta_b: np.ndarray, ideal_delta_v_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gyro (rad) and accelerometer (m/s) increment errors (runs, steps, 3) along ideal

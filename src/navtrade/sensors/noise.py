@@ -52,23 +52,31 @@ def epoch_generator(seed: int, stream: str, run: int, epoch: int) -> np.random.G
     return np.random.Generator(_pcg64(seed, stream, run, epoch))
 
 
-class BitGenerators:
+class _GeneratorAddresses(bytearray):
+    """The bytes of an address array, holding the generators the addresses point into."""
+
+    generators: list[np.random.PCG64]
+
+
+def bit_generators(seed: int, streams: Sequence[str], runs: Sequence[int]) -> np.ndarray:
     """Fresh numpy PCG64 bit generators of ``streams`` x ``runs`` (the seeding of
     :func:`generator`) for the compiled loops, which draw from them through numpy's C
     functions (:mod:`navtrade.sensors._imu_kernel`).
 
-    Attributes
-    ----------
-    addresses : (runs, streams) uintp, the address of each generator's ``bitgen_t`` (numpy's
-        C interface of a bit generator: its state and its ``next_*`` functions); valid while
-        this object lives (it holds the generators).
+    Returns
+    -------
+    ndarray, shape (runs, streams), uintp: the address of each generator's ``bitgen_t``
+    (numpy's C interface of a bit generator: its state and its ``next_*`` functions). The
+    array's buffer holds the generators, so an address is valid while the array, or any
+    view of it, lives.
     """
-
-    def __init__(self, seed: int, streams: Sequence[str], runs: Sequence[int]):
-        self._generators = [_pcg64(seed, stream, int(run)) for run in runs for stream in streams]
-        pointer = _capsule_pointer()
-        self.addresses = np.array([pointer(g.capsule, b"BitGenerator") for g in self._generators],
-                                  dtype=np.uintp).reshape(len(runs), len(streams))
+    generators = [_pcg64(seed, stream, int(run)) for run in runs for stream in streams]
+    holder = _GeneratorAddresses(len(generators) * np.dtype(np.uintp).itemsize)
+    holder.generators = generators
+    addresses = np.frombuffer(holder, dtype=np.uintp).reshape(len(runs), len(streams))
+    pointer = _capsule_pointer()
+    addresses.flat[:] = [pointer(g.capsule, b"BitGenerator") for g in generators]
+    return addresses
 
 
 @functools.cache
