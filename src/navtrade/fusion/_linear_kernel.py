@@ -7,10 +7,7 @@ cached next to this file; imported on first use, never by the CLI start-up.
 
 Small matrices (n <= 2 states, one position observation) are written out as loops in
 the order numpy's ``@`` sums them, so the results match the numpy formulation in the
-equation comments to rounding. The loops run in the calling thread: a filter pass is one
-sweep over memory (~1 ms for a 25-run chunk), and on the shared 2-core machine a thread
-pool's wake-ups and spin-waits cost more CPU than that (``critical accuracy``: 7.5 s CPU
-threaded, 5.7 s serial, same load).
+equation comments to rounding. The runs of a filter pass run in parallel (``prange``).
 """
 
 import numpy as np
@@ -100,7 +97,7 @@ def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, 
     samples, total = errors.shape[1], errors.shape[2]
     stride = extrapolation.shape[0]
     for r in prange(runs):
-        state = np.empty((axes, 2))  # the run's posterior, contiguous while its span is written
+        state = np.empty((axes, 2))  # the run's posterior while its span is written
         if first == 0:
             for s in range(min(start[r], samples)):
                 for a in range(total):
@@ -120,11 +117,14 @@ def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, 
                 # x = Phi x
                 x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
                 x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
-            # position i samples after the epoch: extrapolation[i] . x
-            for i in range(min(stride, samples - s0)):
-                s = s0 + i
-                e0, e1 = extrapolation[i, 0], extrapolation[i, 1]
-                for a in range(axes):
-                    out[r, s, a] = errors[r, s, a] - (state[a, 0] * e0 + state[a, 1] * e1)
-                for a in range(axes, total):
-                    out[r, s, a] = errors[r, s, a]
+            # position i samples after the epoch: extrapolation[i] . x; an axis at a time,
+            # its state in registers (a loop over the axes inside one over the samples
+            # reloaded it at each store)
+            span = min(stride, samples - s0)
+            for a in range(axes):
+                x0, x1 = state[a, 0], state[a, 1]
+                for i in range(span):
+                    out[r, s0 + i, a] = errors[r, s0 + i, a] - (x0 * extrapolation[i, 0] + x1 * extrapolation[i, 1])
+            for a in range(axes, total):
+                for i in range(span):
+                    out[r, s0 + i, a] = errors[r, s0 + i, a]
