@@ -14,29 +14,29 @@ _BLOCK = 128  # numpy's PW_BLOCKSIZE
 
 @njit(cache=True, inline="always")
 def _block_sum(a, lo, n):
-    """numpy's sum of a block of n <= 128 values: 8 interleaved partial sums."""
+    """numpy's sum of a block of n <= 128 values: 8 interleaved partial sums. Indexed
+    through a view of the block from 0 (indices into ``a`` at ``lo + i`` kept LLVM from
+    vectorizing the partial sums: twice the time)."""
+    b = a[lo : lo + n]
     if n < 8:
         total = 0.0
-        for i in range(lo, lo + n):
-            total += a[i]
+        for i in range(n):
+            total += b[i]
         return total
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    while i < n - n % 8:
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
+    r0, r1, r2, r3, r4, r5, r6, r7 = b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]
+    whole = n - n % 8
+    for i in range(8, whole, 8):
+        r0 += b[i]
+        r1 += b[i + 1]
+        r2 += b[i + 2]
+        r3 += b[i + 3]
+        r4 += b[i + 4]
+        r5 += b[i + 5]
+        r6 += b[i + 6]
+        r7 += b[i + 7]
     total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        total += a[lo + i]
-        i += 1
+    for i in range(whole, n):
+        total += b[i]
     return total
 
 
