@@ -180,3 +180,22 @@ def test_random_fix_phase_spreads_first_fixes_and_keeps_fix_errors(paper):
     before = np.arange(10001)[None, :] < first[:, None]
     ins = mc.ins_position_errors(scenario, runs)
     np.testing.assert_array_equal(fused[..., :2][before], ins[..., :2][before])
+
+
+@pytest.mark.parametrize("overrides", [
+    {"fusion.model": "mems+sm"},
+    {"fusion.model": "mems+sm", "sm.phase": "random", "fusion.sm_gate_sigma": 3.0, "sm.outlier_probability": 0.3},
+    {"fusion.model": "vn+mems+sm", "sm.interval_s": 7.3},
+    {"fusion.model": "vn+mems+sm", "sm.interval_s": 2000.0},  # no fix inside the flight
+    {"fusion.model": "mems"},
+])
+def test_statistics_without_the_errors_are_those_of_the_errors(paper, overrides):
+    """The fused pass (the SM filter and the statistics of a run in one compiled loop, the
+    errors never formed) gives the statistics of the errors that the filter writes, bit for bit."""
+    from navtrade.analysis.metrics import RunStats
+
+    scenario = paper.with_overrides(overrides | {"montecarlo.runs": 7})
+    runs = np.arange(3, 10)
+    fused, formed = mc.chunk_stats(scenario, runs), RunStats.from_errors(mc.position_errors(scenario, runs))
+    for field in RunStats.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(fused, field), getattr(formed, field))

@@ -4,6 +4,10 @@ One pass over each run's errors instead of a numpy pass per statistic. The means
 in numpy's pairwise order (``pairwise_sum`` of its add reduction: blocks of up to 128
 values in 8 interleaved partial sums, halved above), so the statistics are bit for bit
 those of ``np.mean`` over the time axis. Imported on first use, never by the CLI start-up.
+
+:func:`run_statistics` is also compiled into the fused filter pass of
+:mod:`navtrade.fusion._linear_kernel`, whose numba disk cache checks that file only: after
+editing this one, delete ``navtrade/fusion/__pycache__/_linear_kernel.*.nbi/nbc``.
 """
 
 import numpy as np
@@ -70,31 +74,37 @@ def _pairwise_sum(a):
     return sums[0]
 
 
+@njit(cache=True, inline="always")
+def run_statistics(errors, out):
+    """Mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e| of one run's horizontal
+    errors ``errors[:, :2]`` (samples, >= 2), m, into ``out`` (6,)."""
+    samples = errors.shape[0]
+    norm = np.empty(samples)
+    abs_x = np.empty(samples)
+    abs_y = np.empty(samples)
+    square = np.empty(samples)
+    largest = -np.inf
+    for s in range(samples):
+        x, y = errors[s, 0], errors[s, 1]
+        square[s] = x * x + y * y
+        norm[s] = np.sqrt(square[s])
+        abs_x[s], abs_y[s] = abs(x), abs(y)
+        if not norm[s] <= largest:  # NaN propagates, as np.max
+            largest = norm[s] if not np.isnan(largest) else largest
+    out[0] = _pairwise_sum(norm) / samples
+    out[1] = _pairwise_sum(abs_x) / samples
+    out[2] = _pairwise_sum(abs_y) / samples
+    out[3] = _pairwise_sum(square) / samples
+    out[4] = largest
+    out[5] = norm[samples - 1]
+
+
 @njit(cache=True, parallel=True)
 def run_stats(errors_n):
-    """(runs, 6) per-run mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e|
-    of horizontal errors ``errors_n[..., :2]`` (runs, samples, >= 2), m."""
-    runs, samples = errors_n.shape[0], errors_n.shape[1]
-    out = np.empty((runs, 6))
-    for r in prange(runs):
-        norm = np.empty(samples)
-        abs_x = np.empty(samples)
-        abs_y = np.empty(samples)
-        square = np.empty(samples)
-        largest = -np.inf
-        for s in range(samples):
-            x, y = errors_n[r, s, 0], errors_n[r, s, 1]
-            square[s] = x * x + y * y
-            norm[s] = np.sqrt(square[s])
-            abs_x[s], abs_y[s] = abs(x), abs(y)
-            if not norm[s] <= largest:  # NaN propagates, as np.max
-                largest = norm[s] if not np.isnan(largest) else largest
-        out[r, 0] = _pairwise_sum(norm) / samples
-        out[r, 1] = _pairwise_sum(abs_x) / samples
-        out[r, 2] = _pairwise_sum(abs_y) / samples
-        out[r, 3] = _pairwise_sum(square) / samples
-        out[r, 4] = largest
-        out[r, 5] = norm[samples - 1]
+    """(runs, 6) :func:`run_statistics` of each run of ``errors_n`` (runs, samples, >= 2), m."""
+    out = np.empty((errors_n.shape[0], 6))
+    for r in prange(errors_n.shape[0]):
+        run_statistics(errors_n[r], out[r])
     return out
 
 

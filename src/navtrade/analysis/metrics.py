@@ -37,7 +37,11 @@ class RunStats:
 
         if errors_n.shape[1] == 0:
             raise ValueError("errors_n has no samples: the statistics need at least one")
-        stats = _metrics_kernel.run_stats(errors_n)
+        return cls.from_array(_metrics_kernel.run_stats(errors_n))
+
+    @classmethod
+    def from_array(cls, stats: np.ndarray) -> "RunStats":
+        """From the compiled statistics (runs, 6), a column per field in order."""
         return cls(*(np.ascontiguousarray(column) for column in stats.T))
 
     @classmethod

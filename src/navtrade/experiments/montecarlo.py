@@ -17,7 +17,7 @@ import numpy as np
 from navtrade import __version__, _threads, ins, trajectory
 from navtrade._cache import cached
 from navtrade.analysis.metrics import RunStats, summarize
-from navtrade.config import Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
+from navtrade.config import LINEAR_MODELS, Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
 from navtrade.fusion import models
 from navtrade.sensors import imu as imu_model
 
@@ -132,20 +132,35 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
         from navtrade.fusion import eskf
 
         return eskf.position_errors(scenario, truth_of(scenario), runs)
+    return models.fuse(scenario, **_fusion_inputs(scenario, runs, ins_errors_n, cached))
+
+
+def _fusion_inputs(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarray | None, cached: bool) -> dict:
+    """The keyword arguments of :func:`models.fuse` and :func:`models.fused_statistics`:
+    free-INS errors, runs, the cached VO stage (``vn+mems+sm``), the true track and whether
+    the draws are shared (see :func:`position_errors`)."""
     if ins_errors_n is None:
         ins_errors_n = ins_position_errors(scenario, runs) if cached else free_ins_errors.__wrapped__(
             scenario.trajectory, scenario.imu, scenario.ins.mechanization, scenario.montecarlo.seed, runs)
     truth = truth_of(scenario)
-    track_n = truth.position_n[:: truth.step_ratio]
-    stage1 = vo_stage_of(scenario, runs) if cached else None
-    return models.fuse(scenario, ins_errors_n, runs, stage1, track_n=track_n, shared_draws=cached)
+    return {"ins_errors_n": ins_errors_n, "runs": runs, "vo_stage_n": vo_stage_of(scenario, runs) if cached else None,
+            "track_n": truth.position_n[:: truth.step_ratio], "shared_draws": cached}
+
+
+def chunk_stats(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarray | None = None) -> RunStats:
+    """``RunStats.from_errors(position_errors(scenario, runs, ins_errors_n))``; for the
+    statistical linear models without forming the errors (the SM filter and the statistics
+    of a run are one compiled pass: :func:`models.fused_statistics`)."""
+    if scenario.fusion.model in LINEAR_MODELS and scenario.sm.source != "images":
+        return RunStats.from_array(models.fused_statistics(scenario, **_fusion_inputs(scenario, runs, ins_errors_n, True)))
+    return RunStats.from_errors(position_errors(scenario, runs, ins_errors_n))
 
 
 def run_stats(scenario: Scenario, progress: Progress | None = None) -> RunStats:
     """Per-run statistics of all ``montecarlo.runs`` runs, chunk by chunk."""
     parts = []
     for runs in run_chunks(scenario.montecarlo.runs, chunk_size(scenario)):
-        parts.append(RunStats.from_errors(position_errors(scenario, runs)))
+        parts.append(chunk_stats(scenario, runs))
         if progress:
             progress(len(runs))
     return RunStats.concat(parts)

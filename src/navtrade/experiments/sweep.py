@@ -174,8 +174,7 @@ def cell_stats(
             linear = [i for i in members if cells[i].model != "eskf"]
             ins_errors = mc.ins_position_errors(first, runs) if linear else None
             for i in members:
-                errors = mc.position_errors(cells[i].scenario, runs, ins_errors if cells[i].model != "eskf" else None)
-                parts[i].append(RunStats.from_errors(errors))
+                parts[i].append(mc.chunk_stats(cells[i].scenario, runs, ins_errors if cells[i].model != "eskf" else None))
                 if progress:
                     progress(len(runs))
     return [RunStats.concat(p) for p in parts]

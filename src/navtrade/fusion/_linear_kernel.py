@@ -13,6 +13,8 @@ equation comments to rounding. The runs of a filter pass run in parallel (``pran
 import numpy as np
 from numba import njit, prange
 
+from navtrade.analysis._metrics_kernel import run_statistics
+
 
 @njit(cache=True, inline="always")
 def _sandwich(A, P, B, out, tmp):
@@ -74,6 +76,46 @@ def gains(Phi, Qd, r_m2, P0, epochs):
     return K, S, P_prior, P_post
 
 
+@njit(cache=True, inline="always")
+def _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out_r, first, last):
+    """Epochs ``first..last-1`` of run ``r`` of :func:`filter_epochs`, written to ``out_r``
+    (samples, written axes): the filtered axes, then the others up to ``out_r``'s count."""
+    axes = x.shape[1]
+    samples, total = errors.shape[1], out_r.shape[1]
+    stride = extrapolation.shape[0]
+    state = np.empty((axes, 2))  # the run's posterior while its span is written
+    if first == 0:
+        for s in range(min(start[r], samples)):
+            for a in range(total):
+                out_r[s, a] = errors[r, s, a]
+    for j in range(first, last):
+        s0 = start[r] + j * stride
+        if s0 >= samples:  # past the flight: nothing left to write
+            break
+        # x = x + K (z - H x),  z = e - e_fix
+        for a in range(axes):
+            x0, x1 = x[r, a, 0], x[r, a, 1]
+            innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
+            if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
+                x0 = x0 + innovation * K[j, 0]
+                x1 = x1 + innovation * K[j, 1]
+            state[a, 0], state[a, 1] = x0, x1
+            # x = Phi x
+            x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
+            x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
+        # position i samples after the epoch: extrapolation[i] . x; an axis at a time,
+        # its state in registers (a loop over the axes inside one over the samples
+        # reloaded it at each store)
+        span = min(stride, samples - s0)
+        for a in range(axes):
+            x0, x1 = state[a, 0], state[a, 1]
+            for i in range(span):
+                out_r[s0 + i, a] = errors[r, s0 + i, a] - (x0 * extrapolation[i, 0] + x1 * extrapolation[i, 1])
+        for a in range(axes, total):
+            for i in range(span):
+                out_r[s0 + i, a] = errors[r, s0 + i, a]
+
+
 @njit(cache=True, parallel=True)
 def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, first, last):
     """Epochs ``first..last-1`` of every run, writing ``errors - estimate``.
@@ -93,38 +135,22 @@ def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, 
     start : (runs,) output sample of each run's epoch 0 (epoch j at ``start + j * stride``).
     Phi (2, 2), K (epochs, 2), extrapolation (stride, 2) : the gain sequence (padded).
     """
-    runs, axes = x.shape[0], x.shape[1]
-    samples, total = errors.shape[1], errors.shape[2]
-    stride = extrapolation.shape[0]
+    for r in prange(x.shape[0]):
+        _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out[r], first, last)
+
+
+@njit(cache=True, parallel=True)
+def filter_statistics(x, errors, fix_m, start, Phi, K, limit_m, extrapolation):
+    """The per-run statistics (runs, 6) of :func:`navtrade.analysis._metrics_kernel.run_stats`
+    of the horizontal errors that :func:`filter_epochs` over all epochs writes, for a filter
+    of the two horizontal axes, without writing them: each run's filtered errors go to a
+    scratch of its own (160 kB for 10 001 samples, in the core's cache) and its statistics
+    are taken from there. Same arguments as :func:`filter_epochs`; ``x`` is the prior at epoch 0.
+    """
+    runs, samples = x.shape[0], errors.shape[1]
+    stats = np.empty((runs, 6))
     for r in prange(runs):
-        state = np.empty((axes, 2))  # the run's posterior while its span is written
-        if first == 0:
-            for s in range(min(start[r], samples)):
-                for a in range(total):
-                    out[r, s, a] = errors[r, s, a]
-        for j in range(first, last):
-            s0 = start[r] + j * stride
-            if s0 >= samples:  # past the flight: nothing left to write
-                break
-            # x = x + K (z - H x),  z = e - e_fix
-            for a in range(axes):
-                x0, x1 = x[r, a, 0], x[r, a, 1]
-                innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
-                if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
-                    x0 = x0 + innovation * K[j, 0]
-                    x1 = x1 + innovation * K[j, 1]
-                state[a, 0], state[a, 1] = x0, x1
-                # x = Phi x
-                x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
-                x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
-            # position i samples after the epoch: extrapolation[i] . x; an axis at a time,
-            # its state in registers (a loop over the axes inside one over the samples
-            # reloaded it at each store)
-            span = min(stride, samples - s0)
-            for a in range(axes):
-                x0, x1 = state[a, 0], state[a, 1]
-                for i in range(span):
-                    out[r, s0 + i, a] = errors[r, s0 + i, a] - (x0 * extrapolation[i, 0] + x1 * extrapolation[i, 1])
-            for a in range(axes, total):
-                for i in range(span):
-                    out[r, s0 + i, a] = errors[r, s0 + i, a]
+        horizontal = np.empty((samples, 2))
+        _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, horizontal, 0, K.shape[0])
+        run_statistics(horizontal, stats[r])
+    return stats

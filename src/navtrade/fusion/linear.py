@@ -143,6 +143,46 @@ def filtered(
 
     runs, samples, _ = errors.shape
     _, epochs, axes = fix_errors.shape
+    x, args = _kernel_args(seq, errors, fix_errors, gate_sigma, first_sample)
+    out = np.empty_like(errors) if out is None else out
+    if observe is None:
+        _linear_kernel.filter_epochs(x, errors, fix_errors, *args, out, 0, epochs)
+        return out
+    start, stride = args[0], len(seq.extrapolation)
+    for j in range(epochs):  # the fix of epoch j needs the prediction from epochs before it
+        at_epoch = errors[np.arange(runs), np.minimum(start + j * stride, samples - 1), :axes]
+        fix_errors[:, j] = observe(j, at_epoch - x[..., 0])
+        _linear_kernel.filter_epochs(x, errors, fix_errors, *args, out, j, j + 1)
+    return out
+
+
+def filtered_statistics(
+    seq: GainSequence,
+    errors: np.ndarray,
+    fix_errors: np.ndarray,
+    gate_sigma: float | None = None,
+    first_sample: np.ndarray | None = None,
+) -> np.ndarray:
+    """The per-run statistics of :func:`filtered`'s errors, for fixes of the two horizontal
+    axes: the columns of :class:`navtrade.analysis.metrics.RunStats`, (runs, 6), without
+    forming the errors (one compiled pass a run: its filter, then its statistics).
+    Parameters as :func:`filtered`."""
+    from navtrade.fusion import _linear_kernel  # numba loads on the first filter, not at import
+
+    if fix_errors.shape[2] != 2:
+        raise ValueError(f"fix errors on {fix_errors.shape[2]} axes: the statistics are of the two horizontal ones")
+    x, args = _kernel_args(seq, errors, fix_errors, gate_sigma, first_sample)
+    return _linear_kernel.filter_statistics(x, errors, fix_errors, *args)
+
+
+def _kernel_args(
+    seq: GainSequence, errors: np.ndarray, fix_errors: np.ndarray, gate_sigma: float | None,
+    first_sample: np.ndarray | None,
+) -> tuple[np.ndarray, tuple]:
+    """The zero prior state (runs, axes, 2) and the padded gain arguments of
+    :mod:`navtrade.fusion._linear_kernel`'s filters, checked against the errors."""
+    runs, samples, _ = errors.shape
+    _, epochs, axes = fix_errors.shape
     n = seq.Phi.shape[0]
     if n > 2:
         raise ValueError(f"filter order = {n}: the compiled filter has 1 or 2 states")
@@ -150,18 +190,8 @@ def filtered(
     start = np.full(runs, stride) if first_sample is None else np.asarray(first_sample, dtype=np.int64)
     if runs and int(start.min()) + epochs * stride < samples:
         raise ValueError(f"{epochs} epochs every {stride} samples end before the {samples} output samples")
-    out = np.empty_like(errors) if out is None else out
     limit_m = np.full(epochs, np.inf) if gate_sigma is None else gate_sigma * np.sqrt(seq.innovation_var)
     # an order-1 filter as two states: a second one that its padded arrays never touch
     Phi, gains, extrapolation = np.eye(2), np.zeros((epochs, 2)), np.zeros((stride, 2))
     Phi[:n, :n], gains[:, :n], extrapolation[:, :n] = seq.Phi, seq.gains, seq.extrapolation
-    x = np.zeros((runs, axes, 2))
-    args = start, Phi, gains, limit_m, extrapolation, out
-    if observe is None:
-        _linear_kernel.filter_epochs(x, errors, fix_errors, *args, 0, epochs)
-        return out
-    for j in range(epochs):  # the fix of epoch j needs the prediction from epochs before it
-        at_epoch = errors[np.arange(runs), np.minimum(start + j * stride, samples - 1), :axes]
-        fix_errors[:, j] = observe(j, at_epoch - x[..., 0])
-        _linear_kernel.filter_epochs(x, errors, fix_errors, *args, j, j + 1)
-    return out
+    return np.zeros((runs, axes, 2)), (start, Phi, gains, limit_m, extrapolation)

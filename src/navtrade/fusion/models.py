@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from navtrade.config import LINEAR_MODELS, Baro, Fusion, Scenario, SceneMatching, VisualOdometry
-from navtrade.fusion.linear import AxisFilter, filtered, gain_sequence
+from navtrade.fusion.linear import AxisFilter, filtered, filtered_statistics, gain_sequence
 from navtrade.sensors import scene_matching, visual_odometry
 
 _VARIANCE_FLOOR_M2 = 1e-12  # keeps S > 0 for error-free fixes
@@ -115,6 +115,21 @@ def apply_filter(
     return filtered(seq, errors, np.empty((len(errors), count, 2)), observe=step, out=out)
 
 
+def filter_statistics(
+    spec: AxisFilter, step_s: float, epochs: Epochs, errors: np.ndarray, fix_errors: np.ndarray,
+    gate_sigma: float | None = None,
+) -> np.ndarray:
+    """The per-run statistics (runs, 6) of :func:`apply_filter`'s errors for fixes on the two
+    horizontal axes (:func:`navtrade.fusion.linear.filtered_statistics`: not formed)."""
+    count = epochs.indices.shape[-1]
+    if count == 0:
+        from navtrade.analysis import _metrics_kernel  # numba loads on first use, not at import
+
+        return _metrics_kernel.run_stats(errors)
+    seq = gain_sequence(spec, step_s, epochs.stride, count)
+    return filtered_statistics(seq, errors, fix_errors, gate_sigma, epochs.first)
+
+
 @dataclass(frozen=True)
 class VoStage:
     """Everything filter 1 of the cascade reads (INS + VO horizontally, baro vertically).
@@ -195,24 +210,55 @@ def fuse(
     -------
     ndarray, shape (runs, samples, 3), m, NED.
     """
+    if scenario.fusion.model == "mems":
+        return ins_errors_n.copy()
+    spec, sm, prior = _sm_stage(scenario, ins_errors_n, runs, vo_stage_n, track_n)
+    step = scenario.trajectory.step_s
+    if sm_observe is None:
+        fixes = scene_matching.sm_errors(scenario.sm, sm.indices, prior.shape[1], scenario.montecarlo.seed, runs,
+                                         shared_draws)
+        return apply_filter(spec, step, sm, prior, fixes, scenario.fusion.sm_gate_sigma)
+    return apply_filter(spec, step, sm, prior, None, observe=sm_observe)
+
+
+def fused_statistics(
+    scenario: Scenario,
+    ins_errors_n: np.ndarray,
+    runs: np.ndarray,
+    vo_stage_n: np.ndarray | None = None,
+    track_n: np.ndarray | None = None,
+    shared_draws: bool = True,
+) -> np.ndarray:
+    """The per-run statistics of :func:`fuse`'s errors, the columns of
+    :class:`navtrade.analysis.metrics.RunStats` (runs, 6), without forming the errors: the
+    SM filter and the statistics of a run are one compiled pass (:func:`filter_statistics`).
+    Parameters as :func:`fuse` (the SM fixes drawn, not in the loop)."""
+    if scenario.fusion.model == "mems":
+        from navtrade.analysis import _metrics_kernel  # numba loads on first use, not at import
+
+        return _metrics_kernel.run_stats(ins_errors_n)
+    spec, sm, prior = _sm_stage(scenario, ins_errors_n, runs, vo_stage_n, track_n)
+    fixes = scene_matching.sm_errors(scenario.sm, sm.indices, prior.shape[1], scenario.montecarlo.seed, runs,
+                                     shared_draws)
+    return filter_statistics(spec, scenario.trajectory.step_s, sm, prior, fixes, scenario.fusion.sm_gate_sigma)
+
+
+def _sm_stage(
+    scenario: Scenario, ins_errors_n: np.ndarray, runs: np.ndarray, vo_stage_n: np.ndarray | None,
+    track_n: np.ndarray | None,
+) -> tuple[AxisFilter, Epochs, np.ndarray]:
+    """The SM filter of a ``mems+sm`` or ``vn+mems+sm`` scenario, its epochs and the errors
+    it filters (the free INS', or filter 1's output), (runs, samples, 3), m, NED (the SM
+    filter is horizontal: the vertical passes through)."""
     model = scenario.fusion.model
     step = scenario.trajectory.step_s
     seed = scenario.montecarlo.seed
-    samples = ins_errors_n.shape[1]
-    if model == "mems":
-        return ins_errors_n.copy()
-    sm = sm_epochs(scenario.sm, step, samples, seed, runs)
+    sm = sm_epochs(scenario.sm, step, ins_errors_n.shape[1], seed, runs)
     if model == "mems+sm":
-        prior, spec = ins_errors_n, mems_sm_filter(scenario.sm, scenario.fusion)
-    elif model == "vn+mems+sm":
+        return mems_sm_filter(scenario.sm, scenario.fusion), sm, ins_errors_n
+    if model == "vn+mems+sm":
         if vo_stage_n is None:
             stage = VoStage.of(step, scenario.vo, scenario.baro, scenario.fusion, track_n)
             vo_stage_n = vo_stage(stage, ins_errors_n, seed, runs, track_n)
-        prior, spec = vo_stage_n, sm_stage_filter(scenario.sm, scenario.fusion)
-    else:
-        raise ValueError(f"fusion.model = {model!r}: the linear models are {', '.join(LINEAR_MODELS)}")
-    # the SM filter is horizontal: the vertical passes through
-    if sm_observe is None:
-        fixes = scene_matching.sm_errors(scenario.sm, sm.indices, samples, seed, runs, shared_draws)
-        return apply_filter(spec, step, sm, prior, fixes, scenario.fusion.sm_gate_sigma)
-    return apply_filter(spec, step, sm, prior, None, observe=sm_observe)
+        return sm_stage_filter(scenario.sm, scenario.fusion), sm, vo_stage_n
+    raise ValueError(f"fusion.model = {model!r}: the linear models are {', '.join(LINEAR_MODELS)}")
