@@ -131,7 +131,7 @@ def position_errors(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarr
     if scenario.fusion.model == "eskf":
         from navtrade.fusion import eskf
 
-        return eskf.position_errors(scenario, truth_of(scenario), runs)
+        return eskf.position_errors(scenario, truth_of(scenario), runs, shared_draws=cached)
     return models.fuse(scenario, **_fusion_inputs(scenario, runs, ins_errors_n, cached))
 
 

@@ -655,13 +655,13 @@ class _Errors:
     sm_m: np.ndarray  # (runs, fixes, 2)
 
     @classmethod
-    def draw(cls, scenario: Scenario, truth: Truth, runs: np.ndarray) -> _Errors:
+    def draw(cls, scenario: Scenario, truth: Truth, runs: np.ndarray, shared_draws: bool = True) -> _Errors:
         vo_at, sm_at = _epochs(scenario, truth)
         seed, samples = scenario.montecarlo.seed, len(truth.output_time_s)
         return cls(
             visual_odometry.vo_errors(scenario.vo, len(vo_at), seed, runs, _vo_displacements(scenario, truth))[:, 1:],
             visual_odometry.baro_errors(scenario.baro, len(vo_at), seed, runs)[:, 1:],
-            scene_matching.sm_errors(scenario.sm, sm_at // truth.step_ratio, samples, seed, runs),
+            scene_matching.sm_errors(scenario.sm, sm_at // truth.step_ratio, samples, seed, runs, shared_draws),
         )
 
 
@@ -680,6 +680,7 @@ def run(
     runs: np.ndarray,
     record_biases: bool = False,
     sm_fixes: SmFixes | None = None,
+    shared_draws: bool = True,
 ) -> EskfResult:
     """Fly every run with the closed-loop ESKF: propagate, update, inject.
 
@@ -695,12 +696,14 @@ def run(
     record_biases : keep the bias estimates at every output sample.
     sm_fixes : SM fixes in the loop (:data:`SmFixes`) instead of the statistical model:
         the runs advance from one fix to the next, each fix computed from their predicted state.
+    shared_draws : keep the SM stream's draws of every sample for the next call (sweeps);
+        False for runs evaluated once (:func:`navtrade.sensors.scene_matching.sm_errors`).
     """
     sched = schedule(scenario)
     runs = np.asarray(runs)
     imu = imu_model.error_model(scenario.imu, truth.imu_step_s, scenario.montecarlo.seed, runs)
     state = NominalState(truth, sched.noise, len(runs), truth.delta_theta_b, truth.delta_v_b, imu, record_biases)
-    updates = Updates.of(scenario, truth, sched, _Errors.draw(scenario, truth, runs), in_loop=sm_fixes is not None)
+    updates = Updates.of(scenario, truth, sched, _Errors.draw(scenario, truth, runs, shared_draws), in_loop=sm_fixes is not None)
     begin, resume = 0, False
     if sm_fixes is not None:
         for event in np.flatnonzero(updates.sm_fix >= 0):
@@ -716,9 +719,9 @@ def run(
                       None if biases is None else biases[:, :, 1].copy(), state.vo_drift_mps.copy(), updates.accepted)
 
 
-def position_errors(scenario: Scenario, truth: Truth, runs: np.ndarray) -> np.ndarray:
+def position_errors(scenario: Scenario, truth: Truth, runs: np.ndarray, shared_draws: bool = True) -> np.ndarray:
     """Navigation position errors of the ESKF at the output samples, m, NED, (runs, samples, 3).
 
     See :func:`run` for the parameters.
     """
-    return run(scenario, truth, runs).position_error_n
+    return run(scenario, truth, runs, shared_draws=shared_draws).position_error_n
