@@ -31,32 +31,32 @@ CONFIRM_ABOVE_CELLS = 100_000  # ... and so does one above this many cells (chec
 # benchmark case in a fresh process, fits this table and prints it to paste here
 # (docs/scale-out.md, "Calibration").
 UNIT_COST_S = {
-    "ins_run_imu_sample": 1.2e-7,  # free INS, per run and IMU sample
+    "ins_run_imu_sample": 1.1e-7,  # free INS, per run and IMU sample
     # each free-INS call (one per chunk) walks the whole truth flight once whatever its runs:
     # with one run per chunk it is about the INS of that run (the 3-37x under-estimate)
-    "ins_call_imu_sample": 2e-7,
+    "ins_call_imu_sample": 6.1e-8,
     # one run's random stream (a SeedSequence child and a Generator), whatever the flight:
     # it dominates short flights
-    "stream_run": 2.4e-5,
-    "fusion_run_sample:mems": 1.8e-9,  # per run and output sample, by model
-    "fusion_run_sample:mems+sm": 2.5e-8,
-    # its SM stage is a filter pass like mems+sm's: the fit (which no case separates from the
-    # VO stage, 2e-9) set by hand to mems+sm's (the sweep of 40 vn+mems+sm cells x 1e5 runs)
-    "fusion_run_sample:vn+mems+sm": 2.5e-8,
+    "stream_run": 1.8e-5,
+    "fusion_run_sample:mems": 1.4e-9,  # per run and output sample, by model
+    "fusion_run_sample:mems+sm": 2.5e-9,
+    # the SM filter on the VO stage's output (the fit of the cases; mems+sm's fused pass with
+    # its statistics is cheaper)
+    "fusion_run_sample:vn+mems+sm": 1.5e-8,
     # the VO stage (filter 1 of vn+mems+sm), per run and output sample, shared by the cells
     # of a chunk with the same VO settings (cached with the INS)
-    "vo_stage_run_sample": 4.6e-9,
-    "eskf_run_imu_sample": 3.2e-7,  # ESKF propagation, per run and IMU sample
-    "eskf_run_event": 3e-6,  # ESKF update, per run and event (a VO epoch or an SM fix)
-    "eskf_call_event": 6.7e-6,  # an event's vectorized update, per ESKF call (chunk of runs)
-    "cell": 8.6e-6,  # per cell and chunk (set-up, statistics)
-    "chunk": 5.5e-3,  # per chunk whatever its size (set-up, statistics, the store's part)
+    "vo_stage_run_sample": 2.1e-9,
+    "eskf_run_imu_sample": 5.1e-7,  # ESKF propagation, per run and IMU sample
+    "eskf_run_event": 4.5e-6,  # ESKF update, per run and event (a VO epoch or an SM fix)
+    "eskf_call_event": 4.1e-6,  # an event's vectorized update, per ESKF call (chunk of runs)
+    "cell": 5.9e-6,  # per cell and chunk (set-up, statistics)
+    "chunk": 4.6e-3,  # per chunk whatever its size (set-up, statistics, the store's part)
     # fixed costs, once per process (cached; see fixed_work):
-    "filter_setup": 7.7e-4,  # Van Loan discretization of one filter (scipy expm)
-    "filter_epoch": 8.2e-6,  # one covariance update of a gain sequence
-    "eskf_pass_imu_sample": 5e-5,  # the ESKF covariance pass, per IMU sample
-    "eskf_pass_event": 2.6e-5,  # ... and per event
-    "truth_imu_sample": 9.3e-6,  # the paper flight's truth in a fresh process: 0.03-0.09 s CPU (its first attitude chain)
+    "filter_setup": 6.6e-4,  # Van Loan discretization of one filter (scipy expm)
+    "filter_epoch": 7.3e-6,  # one covariance update of a gain sequence
+    "eskf_pass_imu_sample": 2.9e-5,  # the ESKF covariance pass, per IMU sample
+    "eskf_pass_event": 1.9e-5,  # ... and per event
+    "truth_imu_sample": 6.4e-6,  # the paper flight's truth in a fresh process: 0.03-0.09 s CPU (its first attitude chain)
 }
 STREAMS_PER_RUN = {"mems": 0, "mems+sm": 1, "vn+mems+sm": 3, "eskf": 3}  # SM; VO, baro and SM
 # A batch's filters must fit the gain-sequence cache (fusion.linear.gain_sequence, 256
