@@ -1,5 +1,9 @@
+import atexit
+import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -7,6 +11,12 @@ import numpy as np
 import pytest
 
 import navtrade
+from navtrade import _disk_cache
+
+# the truths the tests compute go to a disk cache of this session's own (the CLI's
+# subprocesses inherit it), not the user's
+os.environ[_disk_cache.CACHE_DIR_ENV] = tempfile.mkdtemp(prefix="navtrade-tests-")
+atexit.register(shutil.rmtree, os.environ[_disk_cache.CACHE_DIR_ENV], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

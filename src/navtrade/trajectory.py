@@ -11,10 +11,11 @@ from that flight. Outputs are every ``step_ratio``-th sample.
 
 from dataclasses import dataclass
 
-import numpy as np
-from scipy.spatial.transform import Rotation
+import dataclasses
 
-from navtrade import flightpath, kinematics, logs, recorded
+import numpy as np
+
+from navtrade import _disk_cache, flightpath, kinematics, logs, recorded
 from navtrade._cache import cached
 from navtrade.config import Trajectory
 from navtrade.mechanization import MECHANIZATIONS, Mechanization
@@ -63,6 +64,8 @@ class Truth:
 def initial_C_nb(trajectory: Trajectory) -> np.ndarray:
     """Body-to-NED matrix at the start: [roll, pitch, yaw] in degrees (aerospace ZYX order),
     or for a path flight wings level along the initial velocity."""
+    from scipy.spatial.transform import Rotation  # on first use: a truth read from the disk cache needs none
+
     if trajectory.is_path:
         euler, _ = flightpath.expand(trajectory.initial_velocity_mps, trajectory.phases[:1], [0], 1.0)
         return Rotation.from_euler("ZYX", euler[0]).as_matrix()
@@ -103,6 +106,8 @@ def path_flight(trajectory: Trajectory, h: float, counts: list[int]):
     ``delta_u_b[k] = v_b[k+1] - v_b[k]`` with ``v_b = C' v_n``. Same returns as
     :func:`body_rate_flight`.
     """
+    from scipy.spatial.transform import Rotation  # on first use: a truth read from the disk cache needs none
+
     euler, velocity_n = flightpath.expand(trajectory.initial_velocity_mps, trajectory.phases, counts, h)
     return chained_increments(Rotation.from_euler("ZYX", euler).as_matrix(), velocity_n)
 
@@ -111,6 +116,8 @@ def chained_increments(C_nb: np.ndarray, velocity_n: np.ndarray):
     """``C_nb``, ``velocity_n`` and the body increments that chain to them exactly:
     ``delta_theta_b[k] = log(C[k]' C[k+1])`` (rad), ``delta_u_b[k] = v_b[k+1] - v_b[k]``
     (m/s) with ``v_b = C' v_n``; shapes (samples, 3, 3), (samples, 3), (steps, 3) twice."""
+    from scipy.spatial.transform import Rotation  # on first use: a truth read from the disk cache needs none
+
     delta_theta_b = Rotation.from_matrix(np.swapaxes(C_nb[:-1], 1, 2) @ C_nb[1:]).as_rotvec()
     velocity_b = np.einsum("kji,kj->ki", C_nb, velocity_n)
     return C_nb, velocity_n, delta_theta_b, np.diff(velocity_b, axis=0)
@@ -153,5 +160,29 @@ def kinematic_flight(trajectory: Trajectory, rate_hz: float) -> Truth:
 @cached(max_bytes=256 * 2**20)
 def truth_at(trajectory: Trajectory, rate_hz: float, mechanization: str) -> Truth:
     """The cached :func:`generate` for a mechanization named in ``ins.mechanization``
-    (the INS, the ESKF and lincov share one truth; the one place the name is looked up)."""
-    return generate(trajectory, rate_hz, MECHANIZATIONS[mechanization])
+    (the INS, the ESKF and lincov share one truth; the one place the name is looked up).
+
+    Kept on disk too (:mod:`navtrade._disk_cache`), except the flight of a recorded
+    trajectory (``source = "path"``): it reads a file the key does not cover."""
+    def compute() -> Truth:
+        return generate(trajectory, rate_hz, MECHANIZATIONS[mechanization])
+
+    if trajectory.source == "path":
+        return compute()
+    inputs = [trajectory.model_dump(mode="json"), rate_hz, mechanization]
+    return _from_arrays(_disk_cache.arrays("truth", inputs, lambda: _to_arrays(compute())))
+
+
+def _to_arrays(truth: Truth) -> dict[str, np.ndarray]:
+    fields = {f.name: getattr(truth, f.name) for f in dataclasses.fields(Truth)}
+    fields["mechanization"] = truth.mechanization.name
+    if fields["position_geodetic"] is None:
+        del fields["position_geodetic"]
+    return {name: np.asarray(value) for name, value in fields.items()}
+
+
+def _from_arrays(arrays: dict[str, np.ndarray]) -> Truth:
+    fields = dict(arrays)
+    fields["imu_step_s"], fields["step_ratio"] = float(fields["imu_step_s"]), int(fields["step_ratio"])
+    fields["mechanization"] = MECHANIZATIONS[str(fields["mechanization"])]
+    return Truth(**fields)
