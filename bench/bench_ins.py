@@ -7,10 +7,10 @@ Prints, for the paper preset (10 000 IMU steps per run):
   (``ins.navigate``, all runs at once), per mechanization, and their largest difference;
 * ``montecarlo.simulate`` (what ``navtrade run`` calls) per run by model and mechanization,
   amortized over ``--runs`` runs (the truth and the gains, shared by all runs, computed
-  first; the median of 3 calls), beside the whole run of the model done one step at a time
-  (``bench/reference.py``: IMU errors, INS, each filter's predict at every sample and its
-  updates; median of 3 runs, checked equal to the package's errors) and their ratio; wgs84
-  against the local-level reference (there is no per-step wgs84 reference: a lower bound);
+  first), beside the whole run of the model done one step at a time (``bench/reference.py``:
+  IMU errors, INS, each filter's predict at every sample and its updates; checked equal to
+  the package's errors) and their ratio, the two measured in turn, 3 times each (medians);
+  wgs84 against the local-level reference (there is no per-step wgs84 reference: a lower bound);
 * peak memory (RSS) of ``navtrade run`` in a fresh process per model and run count;
 * compile time on the first call (empty numba cache) against a cached first call;
 * CLI start-up: median wall and CPU seconds of ``navtrade --help`` / ``run --help``;
@@ -86,32 +86,32 @@ def ins_costs(runs):
     return rows
 
 
-def model_reference(model, mechanization):
-    """Per-run seconds of the per-step reference of a model (median of 3 runs) and the largest
-    difference of its position errors from the package's, m."""
-    scenario = navtrade.load_scenario().with_overrides({"fusion.model": model, "ins.mechanization": mechanization})
-    times, worst = [], 0.0
-    for r in range(3):
-        clock = {}
-        errors_n = per_step.run(scenario, r, clock)
-        times.append(sum(clock.values()))
-        worst = max(worst, float(np.abs(errors_n - mc.position_errors(scenario, np.array([r]))[0]).max()))
-    return statistics.median(times), worst
+def run_costs(model, mechanization, reference_mechanization, runs, repeats=3):
+    """Per-run seconds of the model one step at a time (``bench/reference.py``, on the
+    ``reference_mechanization``) and of ``simulate`` (as ``navtrade run``) amortized over
+    ``runs`` runs, measured in turn (a reference run, then a ``simulate`` call, ``repeats``
+    times: the two see the same state of the VM, whose speed drifts by +-30 % within
+    minutes), medians; and the largest difference of the reference's position errors from
+    the package's, m (NaN for a wgs84 row: there is no per-step wgs84 reference).
 
-
-def simulate_cost(model, mechanization, runs):
-    """Amortized seconds per run of ``simulate`` (as ``navtrade run``): the truth and the
-    gain schedules, shared by all runs, and the compiled loops (the serial build of short
-    chunks and the threaded one; compiled here on an empty numba cache) by a 32-run call first."""
+    ``simulate``'s truth and gain schedules, shared by all runs, and its compiled loops (the
+    serial build of short chunks and the threaded one; compiled here on an empty numba
+    cache) come from a 32-run call first."""
     scenario = navtrade.load_scenario().with_overrides(
         {"fusion.model": model, "ins.mechanization": mechanization, "montecarlo.runs": runs})
+    reference = scenario.with_overrides({"ins.mechanization": reference_mechanization})
     mc.simulate(scenario.with_overrides({"montecarlo.runs": 32}), keep_runs=1)
-    times = []
-    for _ in range(3):  # the median of 3: one call's time varies by +-30 % on a shared VM
+    reference_s, simulate_s, worst = [], [], 0.0
+    for r in range(repeats):
+        clock = {}
+        errors_n = per_step.run(reference, r, clock)
+        reference_s.append(sum(clock.values()))
+        worst = max(worst, float(np.abs(errors_n - mc.position_errors(reference, np.array([r]))[0]).max()))
         t = time.perf_counter()
         mc.simulate(scenario, keep_runs=1)
-        times.append(time.perf_counter() - t)
-    return statistics.median(times) / runs
+        simulate_s.append((time.perf_counter() - t) / runs)
+    worst = worst if mechanization == reference_mechanization else float("nan")
+    return statistics.median(reference_s), statistics.median(simulate_s), worst
 
 
 def peak_rss_mb(model, runs):
@@ -256,15 +256,11 @@ def run_table(runs):
     print(f"{'model':12s} {'mechanization':14s} {'reference ms':>13s} {'ms/run':>8s} {'ratio':>8s} {'max |dp| m':>11s} "
           f"{'steal':>6s}")
     for model in MODELS:
-        ticks = _cpu_ticks()
-        references = {name: model_reference(model, name) for name in MECHANIZATIONS if name != "wgs84"}
-        references["wgs84"] = (references["local-level"][0], float("nan"))
         for name in MECHANIZATIONS:
-            cost = simulate_cost(model, name, runs)
-            ref, worst = references[name]
+            ticks = _cpu_ticks()
+            ref, cost, worst = run_costs(model, name, "local-level" if name == "wgs84" else name, runs)
             print(f"{model:12s} {name:14s} {1e3 * ref:13.1f} {1e3 * cost:8.2f} {ref / cost:8.0f} {worst:11.2e} "
                   f"{steal_percent(ticks):>6s}")
-            ticks = _cpu_ticks()
 
 
 def memory_table(run_counts):
