@@ -235,9 +235,9 @@ class _Envelope:
         self.sum_m = np.zeros(samples)
         self.abs_sum_n = np.zeros((samples, 3))
         self.count = 0
-        # (samples, runs): each sample's runs contiguous, so the quantiles partition rows
-        # (over columns, strided, they cost ~0.4 ms a run); filled and partitioned in
-        # place: no second copy of it at any time
+        # (samples, runs): each sample's runs contiguous, so the quantiles sort rows
+        # (over columns, strided, they cost ~0.4 ms a run); filled and sorted in place:
+        # no second copy of it at any time
         self.kept = np.empty((samples, min(runs, max(1, ENVELOPE_BYTES // (4 * samples)))), dtype=np.float32)
         self.kept_runs = 0
 
