@@ -117,8 +117,8 @@ _THREADED_DRAWS = 20_000  # below it handing the work to the threads costs more 
 
 
 _ADVANCED_DRAW_COST = 800
-"""What a draw through ``PCG64.advance`` costs in draws skipped: ~2 us for the advance and
-the draw against ~2.6 ns a draw of a fill (this machine)."""
+"""What an index drawn through ``PCG64.advance`` costs, in draws of a fill: ~2 us for the
+advance and the draw of its row, against ~2.6 ns a draw (this machine)."""
 
 
 def draw_at(
@@ -135,8 +135,9 @@ def draw_at(
     fixes) per run, -1 read as 0; returns (runs, fixes, width).
 
     ``shared``: the whole stream is drawn and cached (sweep cells that differ in the
-    indices read it again). Otherwise, for uniform draws fewer than
-    :data:`_ADVANCED_DRAW_COST` times the stream's, only those are drawn: a uniform double
+    indices read it again). Otherwise, for uniform draws whose indices cost less that way
+    than the whole stream (:data:`_ADVANCED_DRAW_COST` draws an index), only those are
+    drawn: a uniform double
     is one 64-bit output of PCG64, so each run's generator is advanced (``PCG64.advance``)
     over the draws in between, and the numbers are the stream's, bit for bit (a normal
     draw takes a varying count of outputs).
