@@ -7,9 +7,9 @@ from disk needs neither.
 
 Where: ``$NAVTRADE_CACHE_DIR``, else ``$XDG_CACHE_HOME/navtrade``, else
 ``~/.cache/navtrade``; ``NAVTRADE_CACHE_DIR=""`` turns the disk cache off. It is an
-optimization only: a directory that cannot be made or written, a file that cannot be read
-or is damaged (numpy's ``.npz`` is a zip: each array's CRC is checked on reading) or does
-not hold what is expected, and the result is computed as without it.
+optimization only: where the directory cannot be made or written, or an entry cannot be
+read or is damaged (numpy's ``.npz`` is a zip: each array's CRC is checked on reading), the
+result is computed as without it.
 
 What keeps it right: an entry's key is a SHA-256 of its inputs (the caller's JSON) and of
 every source file of the package and the numpy and scipy versions, so a change of code
