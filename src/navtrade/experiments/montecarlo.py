@@ -17,7 +17,7 @@ import numpy as np
 from navtrade import __version__, _threads, ins, trajectory
 from navtrade._cache import cached
 from navtrade.analysis.metrics import RunStats, summarize
-from navtrade.config import LINEAR_MODELS, Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
+from navtrade.config import Imu, MonteCarlo, Scenario, ScenarioError, Trajectory
 from navtrade.fusion import models
 from navtrade.sensors import imu as imu_model
 
@@ -148,10 +148,10 @@ def _fusion_inputs(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarra
 
 
 def chunk_stats(scenario: Scenario, runs: np.ndarray, ins_errors_n: np.ndarray | None = None) -> RunStats:
-    """``RunStats.from_errors(position_errors(scenario, runs, ins_errors_n))``; for the
-    statistical linear models without forming the errors (the SM filter and the statistics
-    of a run are one compiled pass: :func:`models.fused_statistics`)."""
-    if scenario.fusion.model in LINEAR_MODELS and scenario.sm.source != "images":
+    """``RunStats.from_errors(position_errors(scenario, runs, ins_errors_n))``; for the SM
+    filters of the linear models on drawn fixes without forming the errors (the filter and
+    the statistics of a run are one compiled pass: :func:`models.fused_statistics`)."""
+    if scenario.fusion.model in ("mems+sm", "vn+mems+sm") and scenario.sm.source != "images":
         return RunStats.from_array(models.fused_statistics(scenario, **_fusion_inputs(scenario, runs, ins_errors_n, True)))
     return RunStats.from_errors(position_errors(scenario, runs, ins_errors_n))
 

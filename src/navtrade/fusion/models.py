@@ -232,11 +232,8 @@ def fused_statistics(
     """The per-run statistics of :func:`fuse`'s errors, the columns of
     :class:`navtrade.analysis.metrics.RunStats` (runs, 6), without forming the errors: the
     SM filter and the statistics of a run are one compiled pass (:func:`filter_statistics`).
-    Parameters as :func:`fuse` (the SM fixes drawn, not in the loop)."""
-    if scenario.fusion.model == "mems":
-        from navtrade.analysis import _metrics_kernel  # numba loads on first use, not at import
-
-        return _metrics_kernel.run_stats(ins_errors_n)
+    Parameters as :func:`fuse` (``mems+sm`` or ``vn+mems+sm``, the SM fixes drawn, not in
+    the loop)."""
     spec, sm, prior = _sm_stage(scenario, ins_errors_n, runs, vo_stage_n, track_n)
     fixes = scene_matching.sm_errors(scenario.sm, sm.indices, prior.shape[1], scenario.montecarlo.seed, runs,
                                      shared_draws)
