@@ -26,12 +26,16 @@ def test_run_stats_equal_numpy_bit_for_bit(samples):
         np.testing.assert_array_equal(getattr(stats, name), expected, err_msg=name)
 
 
-def test_a_nan_error_makes_its_run_statistics_nan():
+# the first sample, one inside the 8-wide maxima, one in the tail after them
+@pytest.mark.parametrize("sample", [0, 20, 49])
+def test_a_nan_error_makes_its_run_statistics_nan(sample):
     errors_n = np.ones((3, 50, 3))
-    errors_n[1, 20, 0] = np.nan
+    errors_n[1, sample, 0] = np.nan
+    errors_n[2, sample, 1] = np.inf
     stats = RunStats.from_errors(errors_n)
     assert np.isnan(stats.mean_norm[1]) and np.isnan(stats.max_norm[1])
-    assert np.isfinite(stats.mean_norm[[0, 2]]).all() and stats.max_norm[0] == np.sqrt(2.0)
+    assert stats.max_norm[2] == np.inf and stats.mean_norm[2] == np.inf  # inf is a value, not a NaN
+    assert stats.mean_norm[0] == stats.max_norm[0] == np.sqrt(2.0)
 
 
 def test_envelope_equals_numpy_bit_for_bit(monkeypatch):

@@ -5,7 +5,7 @@ in numpy's pairwise order (``pairwise_sum`` of its add reduction: blocks of up t
 values in 8 interleaved partial sums, halved above), so the statistics are bit for bit
 those of ``np.mean`` over the time axis. Imported on first use, never by the CLI start-up.
 
-:func:`run_statistics` is also compiled into the fused filter pass of
+:func:`record_sample` and :func:`summarize` are also compiled into the fused filter pass of
 :mod:`navtrade.fusion._linear_kernel`, whose numba disk cache checks that file only: after
 editing this one, delete ``navtrade/fusion/__pycache__/_linear_kernel.*.nbi/nbc``.
 """
@@ -75,28 +75,67 @@ def _pairwise_sum(a):
 
 
 @njit(cache=True, inline="always")
-def run_statistics(errors, out):
-    """Mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e| of one run's horizontal
-    errors ``errors[:, :2]`` (samples, >= 2), m, into ``out`` (6,)."""
-    samples = errors.shape[0]
-    norm = np.empty(samples)
-    abs_x = np.empty(samples)
-    abs_y = np.empty(samples)
-    square = np.empty(samples)
-    largest = -np.inf
-    for s in range(samples):
-        x, y = errors[s, 0], errors[s, 1]
-        square[s] = x * x + y * y
-        norm[s] = np.sqrt(square[s])
-        abs_x[s], abs_y[s] = abs(x), abs(y)
-        if not norm[s] <= largest:  # NaN propagates, as np.max
-            largest = norm[s] if not np.isnan(largest) else largest
+def _largest(a):
+    """The largest of ``a`` (any NaN aside: :func:`summarize` takes NaN from the sum) in 8
+    interleaved maxima held in registers: a running maximum with a NaN test in one chain
+    kept the whole per-sample pass from vectorizing (a fifth more a run)."""
+    n = len(a)
+    if n < 8:
+        largest = -np.inf
+        for i in range(n):
+            largest = a[i] if a[i] > largest else largest
+        return largest
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    whole = n - n % 8
+    for i in range(8, whole, 8):
+        r0 = a[i] if a[i] > r0 else r0
+        r1 = a[i + 1] if a[i + 1] > r1 else r1
+        r2 = a[i + 2] if a[i + 2] > r2 else r2
+        r3 = a[i + 3] if a[i + 3] > r3 else r3
+        r4 = a[i + 4] if a[i + 4] > r4 else r4
+        r5 = a[i + 5] if a[i + 5] > r5 else r5
+        r6 = a[i + 6] if a[i + 6] > r6 else r6
+        r7 = a[i + 7] if a[i + 7] > r7 else r7
+    largest = max(max(max(r0, r1), max(r2, r3)), max(max(r4, r5), max(r6, r7)))
+    for i in range(whole, n):
+        largest = a[i] if a[i] > largest else largest
+    return largest
+
+
+@njit(cache=True, inline="always")
+def record_sample(s, x, y, norm, abs_x, abs_y, square):
+    """Sample ``s`` of a run's horizontal error (x, y), m, into the per-sample arrays
+    (samples,) that :func:`summarize` reduces."""
+    q = x * x + y * y
+    square[s] = q
+    norm[s] = np.sqrt(q)
+    abs_x[s], abs_y[s] = abs(x), abs(y)
+
+
+@njit(cache=True, inline="always")
+def summarize(norm, abs_x, abs_y, square, out):
+    """Mean |e|, mean |e_x|, mean |e_y|, mean |e|^2, max |e|, final |e| of a run from the
+    arrays :func:`record_sample` filled, into ``out`` (6,). The maximum is taken of the
+    squares: the square root is monotone and correctly rounded, so it is the same number.
+    All arrays the same length (samples > 0)."""
+    samples = len(norm)
     out[0] = _pairwise_sum(norm) / samples
     out[1] = _pairwise_sum(abs_x) / samples
     out[2] = _pairwise_sum(abs_y) / samples
     out[3] = _pairwise_sum(square) / samples
-    out[4] = largest
+    # a sum of squares is NaN exactly where a square is (no -inf to cancel an inf), as np.max
+    out[4] = out[3] if np.isnan(out[3]) else np.sqrt(_largest(square))
     out[5] = norm[samples - 1]
+
+
+@njit(cache=True, inline="always")
+def run_statistics(errors, out):
+    """:func:`summarize` of one run's horizontal errors ``errors[:, :2]`` (samples, >= 2), m, into ``out`` (6,)."""
+    samples = errors.shape[0]
+    norm, abs_x, abs_y, square = np.empty(samples), np.empty(samples), np.empty(samples), np.empty(samples)
+    for s in range(samples):
+        record_sample(s, errors[s, 0], errors[s, 1], norm, abs_x, abs_y, square)
+    summarize(norm, abs_x, abs_y, square, out)
 
 
 @njit(cache=True, parallel=True)

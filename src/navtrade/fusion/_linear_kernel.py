@@ -13,7 +13,7 @@ equation comments to rounding. The runs of a filter pass run in parallel (``pran
 import numpy as np
 from numba import njit, prange
 
-from navtrade.analysis._metrics_kernel import run_statistics
+from navtrade.analysis._metrics_kernel import record_sample, summarize
 
 
 @njit(cache=True, inline="always")
@@ -77,6 +77,23 @@ def gains(Phi, Qd, r_m2, P0, epochs):
 
 
 @njit(cache=True, inline="always")
+def _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state):
+    """Epoch ``j`` (at sample ``s0``) of run ``r``: its posterior into ``state`` (axes, 2) and
+    the prior of epoch ``j + 1`` into ``x[r]``."""
+    for a in range(x.shape[1]):
+        # x = x + K (z - H x),  z = e - e_fix
+        x0, x1 = x[r, a, 0], x[r, a, 1]
+        innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
+        if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
+            x0 = x0 + innovation * K[j, 0]
+            x1 = x1 + innovation * K[j, 1]
+        state[a, 0], state[a, 1] = x0, x1
+        # x = Phi x
+        x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
+        x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
+
+
+@njit(cache=True, inline="always")
 def _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out_r, first, last):
     """Epochs ``first..last-1`` of run ``r`` of :func:`filter_epochs`, written to ``out_r``
     (samples, written axes): the filtered axes, then the others up to ``out_r``'s count."""
@@ -92,17 +109,7 @@ def _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out_
         s0 = start[r] + j * stride
         if s0 >= samples:  # past the flight: nothing left to write
             break
-        # x = x + K (z - H x),  z = e - e_fix
-        for a in range(axes):
-            x0, x1 = x[r, a, 0], x[r, a, 1]
-            innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
-            if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
-                x0 = x0 + innovation * K[j, 0]
-                x1 = x1 + innovation * K[j, 1]
-            state[a, 0], state[a, 1] = x0, x1
-            # x = Phi x
-            x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
-            x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
+        _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state)
         # position i samples after the epoch: extrapolation[i] . x; an axis at a time,
         # its state in registers (a loop over the axes inside one over the samples
         # reloaded it at each store)
@@ -139,18 +146,41 @@ def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, 
         _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out[r], first, last)
 
 
+@njit(cache=True, inline="always")
+def _statistics_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out):
+    """:func:`filter_statistics` of run ``r`` into ``out`` (6,). The filtered horizontal
+    errors (the numbers :func:`_filter_run` writes, by the same expressions) go into the
+    statistics' |e_x|, |e_y| arrays, which one contiguous pass then turns into the
+    per-sample values in place: a pass that vectorizes, unlike one reading the strided errors."""
+    samples, stride = errors.shape[1], extrapolation.shape[0]
+    norm, abs_x, abs_y, square = np.empty(samples), np.empty(samples), np.empty(samples), np.empty(samples)
+    state = np.empty((2, 2))
+    for s in range(min(start[r], samples)):
+        abs_x[s], abs_y[s] = errors[r, s, 0], errors[r, s, 1]
+    for j in range(K.shape[0]):
+        s0 = start[r] + j * stride
+        if s0 >= samples:
+            break
+        _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state)
+        x0, x1, y0, y1 = state[0, 0], state[0, 1], state[1, 0], state[1, 1]
+        for i in range(min(stride, samples - s0)):
+            e0, e1 = extrapolation[i, 0], extrapolation[i, 1]
+            abs_x[s0 + i] = errors[r, s0 + i, 0] - (x0 * e0 + x1 * e1)
+            abs_y[s0 + i] = errors[r, s0 + i, 1] - (y0 * e0 + y1 * e1)
+    for s in range(samples):
+        record_sample(s, abs_x[s], abs_y[s], norm, abs_x, abs_y, square)
+    summarize(norm, abs_x, abs_y, square, out)
+
+
 @njit(cache=True, parallel=True)
 def filter_statistics(x, errors, fix_m, start, Phi, K, limit_m, extrapolation):
     """The per-run statistics (runs, 6) of :func:`navtrade.analysis._metrics_kernel.run_stats`
     of the horizontal errors that :func:`filter_epochs` over all epochs writes, for a filter
-    of the two horizontal axes, without writing them: each run's filtered errors go to a
-    scratch of its own (160 kB for 10 001 samples, in the core's cache) and its statistics
-    are taken from there. Same arguments as :func:`filter_epochs`; ``x`` is the prior at epoch 0.
+    of the two horizontal axes, without writing them: each run's filtered errors go to the
+    statistics' per-sample arrays of its own (320 kB for 10 001 samples, in the core's cache).
+    Same arguments as :func:`filter_epochs`; ``x`` is the prior at epoch 0.
     """
-    runs, samples = x.shape[0], errors.shape[1]
-    stats = np.empty((runs, 6))
-    for r in prange(runs):
-        horizontal = np.empty((samples, 2))
-        _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, horizontal, 0, K.shape[0])
-        run_statistics(horizontal, stats[r])
+    stats = np.empty((x.shape[0], 6))
+    for r in prange(x.shape[0]):
+        _statistics_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, stats[r])
     return stats
