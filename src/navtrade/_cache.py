@@ -176,7 +176,12 @@ def cached(max_bytes: int = DEFAULT_MAX_BYTES, per_run: bool = False) -> Callabl
         cache = _Cache(f"{function.__module__}.{function.__qualname__}", max_bytes, per_run)
         _CACHES.append(cache)
 
+        every = len(signature.parameters)
+        plain = all(p.kind is p.POSITIONAL_OR_KEYWORD for p in signature.parameters.values())
+
         def key(*args: Any, **kwargs: Any) -> Hashable:
+            if plain and not kwargs and len(args) == every:  # what binding would give, without its cost
+                return tuple(_key_part(v) for v in args)
             bound = signature.bind(*args, **kwargs)
             bound.apply_defaults()
             return tuple(_key_part(v) for v in bound.arguments.values())

@@ -538,7 +538,11 @@ class Scenario(_Strict):
         data = self.to_dict()
         for key, value in overrides.items():
             _set_dotted(data, key, value)
-        return validate(data)
+        new = validate(data)
+        # the sections the overrides left equal stay the same objects, so the caches keyed on
+        # them match by identity, not by a field-by-field comparison at every lookup
+        kept = {name: old for name in type(self).__pydantic_fields__ if (old := getattr(self, name)) == getattr(new, name)}
+        return new.model_copy(update=kept)
 
 
 def available_presets() -> list[str]:

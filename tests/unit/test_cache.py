@@ -201,3 +201,24 @@ def test_a_raised_total_budget_keeps_more_and_evicts_back_after_the_block():
         assert len(block.cache._items) == 1
     finally:
         _cache._CACHES.remove(block.cache)
+
+
+def test_a_call_by_position_has_the_key_of_the_same_call_bound():
+    """A key of arguments all given by position skips binding: it must be the bound key,
+    so ``f(a, b)``, ``f(a, b=b)`` and ``f(a)`` with b's default are one entry."""
+    from navtrade import _cache
+
+    @_cache.cached()
+    def scaled(values, factor=2.0):
+        return values * factor
+
+    try:
+        runs = np.arange(3)
+        assert scaled.key(runs, 2.0) == scaled.key(runs, factor=2.0) == scaled.key(runs) == scaled.key(values=runs)
+        assert scaled.key(runs, 3.0) != scaled.key(runs)
+        scaled(runs, 2.0)
+        scaled(runs)
+        scaled(values=runs, factor=2.0)
+        assert scaled.cache.misses == 1 and scaled.cache.hits == 2
+    finally:
+        _cache._CACHES.remove(scaled.cache)

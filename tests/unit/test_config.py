@@ -6,7 +6,7 @@ import pickle
 import pytest
 
 import navtrade
-from navtrade.config import ScenarioError, available_presets, parse_assignments, sm_overrides_from_eval
+from navtrade.config import ScenarioError, available_presets, parse_assignments, sm_overrides_from_eval, validate
 
 
 def test_presets_load_and_paper_is_the_default():
@@ -140,3 +140,19 @@ def test_hash_is_kept_per_instance_and_equality_compares_fields():
     restored = pickle.loads(pickle.dumps(a))
     assert "_hash" not in restored.__dict__ and restored == a and hash(restored) == hash(a)
     assert {a: 1}[restored] == 1 and {a.trajectory: 1}[restored.trajectory] == 1
+
+
+def test_an_override_keeps_the_sections_it_leaves_equal_as_they_are():
+    """with_overrides shares the sections it did not change (frozen: sharing is safe), so the
+    caches keyed on them match by identity; the result equals the scenario validated afresh."""
+    base = navtrade.load_scenario()
+    changed = base.with_overrides({"sm.interval_s": 50.0, "montecarlo.runs": 7})
+    fresh = validate({**base.to_dict(), "sm": {**base.sm.model_dump(), "interval_s": 50.0},
+                                      "montecarlo": {**base.montecarlo.model_dump(), "runs": 7}})
+    assert changed == fresh and hash(changed) == hash(fresh)
+    assert changed.sm is not base.sm and changed.montecarlo is not base.montecarlo
+    for name in ("trajectory", "imu", "vo", "baro", "camera", "map", "fusion", "ins"):
+        assert getattr(changed, name) is getattr(base, name), name
+    # an override to the value it had changes nothing, and keeps everything
+    same = base.with_overrides({"sm.interval_s": base.sm.interval_s})
+    assert same == base and all(getattr(same, name) is getattr(base, name) for name in type(base).model_fields)
