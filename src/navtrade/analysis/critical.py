@@ -21,7 +21,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.polynomial import Polynomial
 
 from navtrade._cache import TOTAL_MAX_BYTES
 from navtrade.config import Scenario, ScenarioError
@@ -220,6 +219,8 @@ def poly4_crossing(
     the direct method found a crossing (``near``), the fitted crossing nearest to
     it is the one that describes the same sign change, otherwise the first.
     """
+    from numpy.polynomial import Polynomial  # here: only poly4 fits need it (~10 ms of import)
+
     degree = min(4, len(x) - 1)
     diff = Polynomial.fit(x, y_candidate, degree) - Polynomial.fit(x, y_reference, degree)
     roots = sorted(r.real for r in diff.roots() if abs(r.imag) < 1e-9 and x[0] <= r.real <= x[-1])
