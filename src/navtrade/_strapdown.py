@@ -20,7 +20,9 @@ m/s; ``errors`` an IMU error model of the runs
 (:mod:`navtrade.sensors._imu_kernel`; all zero for increments already measured); ``step_s`` s.
 Outputs at samples ``0, every, 2 every, ...``: C_nb (runs, out, 3, 3), velocity (runs, out, 3)
 in the mechanization's velocity frame, velocity_n (runs, out, 3) NED, position_n (runs, out, 3);
-with ``attitude`` False only position_n (the others have no samples).
+with ``attitude`` False only position_n (the others have no samples). Where ``reference_n``
+(out, 3) has samples, position_n is the position minus it: the free INS's errors about the
+truth, stored as they are computed instead of by a second pass over the runs ((0, 3): none).
 """
 
 import types
@@ -114,11 +116,16 @@ def _matmul(A, B, out):
 
 
 @njit(cache=True, inline="always")
-def _store(C, velocity, velocity_n, position, r, j, C_out, velocity_out, velocity_n_out, position_out):
+def _store(C, velocity, velocity_n, position, r, j, C_out, velocity_out, velocity_n_out, position_out, reference_n):
     """Write output sample ``j`` of run ``r``: C a 9-tuple, the vectors 3-tuples (the
-    attitude and velocities only where ``C_out`` has samples)."""
-    for i in range(3):
-        position_out[r, j, i] = position[i]
+    attitude and velocities only where ``C_out`` has samples); the position minus
+    ``reference_n[j]`` where ``reference_n`` has samples."""
+    if reference_n.shape[0] > 0:
+        for i in range(3):
+            position_out[r, j, i] = position[i] - reference_n[j, i]
+    else:
+        for i in range(3):
+            position_out[r, j, i] = position[i]
     if C_out.shape[1] > 0:
         for i in range(3):
             velocity_out[r, j, i] = velocity[i]
@@ -172,7 +179,8 @@ def _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_th
 
 
 @njit(cache=True)
-def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
+def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, outputs,
+                   reference_n):
     """Run ``r`` of :func:`kinematic` (a function of its own: numba's parallel analysis
     cannot follow the tuple state through a ``prange`` body)."""
     C_out, velocity_out, velocity_n_out, position_out = outputs
@@ -181,34 +189,34 @@ def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b,
     block = np.empty(block_shape(errors))
     C, v_b, p = _pack(C_nb0[r]), _vector(velocity0_b[r]), _vector(position0_n[r])
     v_n = _vector(C_nb0[r] @ velocity0_b[r])
-    _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out)
+    _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out, reference_n)
     for k in range(delta_theta_b.shape[1]):
         dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v)
         C, v_b, v_n, p = kinematic_step(C, v_b, v_n, p, dtheta, dv, step_s)
         if (k + 1) % every == 0:
-            _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out)
+            _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out, reference_n)
 
 
 @njit(cache=True, parallel=True)
-def kinematic(C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
+def kinematic(C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude, reference_n):
     """The paper's recursion per step k: ``C[k+1] = C[k] exp([dtheta x])``,
     ``v_b[k+1] = v_b[k] + dv_b``, ``v_n = C v_b``, ``p[k+1] = p[k] + h (v_n[k] + v_n[k+1]) / 2``."""
     outputs = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
     for r in prange(C_nb0.shape[0]):
         _kinematic_run(np.int64(r), C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
-                       outputs)
+                       outputs, reference_n)
     return outputs
 
 
 @njit(cache=True, parallel=True)
-def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
+def local_level(C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every, attitude, reference_n):
     """Flat-earth specific-force strapdown per step k: ``v[k+1] = v[k] + C_mid dv_b + g h``
     with ``C_mid = C[k] exp([dtheta / 2 x])``, the trapezoid position, ``C[k+1] = C[k] exp([dtheta x])``."""
     C_out, velocity_out, _, position_out = _outputs(C_nb0.shape[0], delta_theta_b.shape[1] // every + 1, attitude)
     outputs = C_out, velocity_out, velocity_out, position_out
     for r in prange(C_nb0.shape[0]):
         _ned_run(np.int64(r), False, C_nb0, velocity0_n, position0_n, delta_theta_b, delta_v_b, errors, step_s, every,
-                 outputs)
+                 outputs, reference_n)
     return outputs
 
 
@@ -265,7 +273,8 @@ def coning_sculling(theta, dv, previous_theta, previous_v):
 
 
 @njit(cache=True)
-def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs):
+def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, outputs,
+             reference_n):
     """Run ``r`` of :func:`local_level` (``rotating`` False) or :func:`wgs84` (True): the
     mechanizations with a NED velocity, their loop one (a function of its own: numba's
     parallel analysis cannot follow the tuple state through a ``prange`` body)."""
@@ -275,7 +284,7 @@ def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_
     block = np.empty(block_shape(errors))
     C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0[r])
     previous_theta, previous_v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # the increment before the first: zero
-    _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out)
+    _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out, reference_n)
     for k in range(delta_theta_b.shape[1]):
         theta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v)
         if rotating:
@@ -285,11 +294,11 @@ def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_
         else:
             C, v, p = local_level_step(C, v, p, theta, dv, step_s)
         if (k + 1) % every == 0:
-            _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out)
+            _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out, reference_n)
 
 
 @njit(cache=True, parallel=True)
-def wgs84(C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, attitude):
+def wgs84(C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every, attitude, reference_n):
     """WGS-84 strapdown per step k on the coning/sculling-corrected increments ``sigma``,
     ``dv'`` of the measured ones (:func:`coning_sculling`), with the Earth terms of state k
     (:func:`navtrade.earth.strapdown_step_terms`)::
@@ -303,7 +312,7 @@ def wgs84(C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_
     outputs = C_out, velocity_out, velocity_out, position_out  # one velocity: NED
     for r in prange(C_nb0.shape[0]):
         _ned_run(np.int64(r), True, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_b, errors, step_s, every,
-                 outputs)
+                 outputs, reference_n)
     return outputs
 
 

@@ -50,7 +50,11 @@ def position_errors_n(truth: Truth, gyro_error: np.ndarray, accel_error: np.ndar
 
 def model_position_errors_n(truth: Truth, errors: IncrementErrors) -> np.ndarray:
     """:func:`position_errors_n` of an IMU error model (:func:`navtrade.sensors.imu.error_model`),
-    the errors generated inside the loop (:func:`navigate`)."""
+    the errors generated inside the loop (:func:`navigate`); flat earth: the loop stores each
+    position minus the truth (no second pass over the runs' positions)."""
+    if truth.mechanization.positions_n:
+        reference_n = truth.position_n[:: truth.step_ratio]
+        return truth.mechanization.navigate(truth, errors, truth.step_ratio, False, reference_n).position
     return _output_errors_n(truth, navigate(truth, errors, every=truth.step_ratio, attitude=False).position)
 
 

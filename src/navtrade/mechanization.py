@@ -80,6 +80,8 @@ class Mechanization(ABC):
     """``"b"`` or ``"n"``: the frame of the velocity state and of the dv error states."""
     kernel: ClassVar[str | None] = None
     """The compiled loop of :mod:`navtrade._strapdown` that is :meth:`propagate`, if any."""
+    positions_n: ClassVar[bool] = True
+    """The loop's positions are NED metres (flat earth), so position minus truth is the error."""
 
     @abstractmethod
     def ideal_truth(self, flight: Truth, trajectory: Trajectory) -> Truth:
@@ -89,14 +91,16 @@ class Mechanization(ABC):
     def initial_state(self, truth: Truth) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """True attitude (3, 3), velocity (3,) and position (3,) at sample 0."""
 
-    def navigate(self, truth: Truth, errors: IncrementErrors, every: int = 1, attitude: bool = True) -> Strapdown:
+    def navigate(self, truth: Truth, errors: IncrementErrors, every: int = 1, attitude: bool = True,
+                 reference_n: np.ndarray | None = None) -> Strapdown:
         """The INS from the true initial state on the truth's ideal increments plus the IMU
         errors of ``errors`` (runs of :class:`navtrade.sensors.imu.IncrementErrors`), at every
         ``every``-th sample, (runs, out, ...); ``attitude`` False: positions only. The compiled
-        loop adds the errors itself: no (runs, steps, 3) error array exists."""
+        loop adds the errors itself: no (runs, steps, 3) error array exists. ``reference_n``
+        (out, 3): positions minus it (see :mod:`navtrade._strapdown`)."""
         C_nb0, velocity0, position0 = self.initial_state(truth)
         return _compiled(self.kernel, C_nb0, velocity0, position0, truth.delta_theta_b, truth.delta_v_b,
-                         truth.imu_step_s, every, errors, attitude)
+                         truth.imu_step_s, every, errors, attitude, reference_n)
 
     @abstractmethod
     def propagate(
@@ -128,7 +132,8 @@ _PARALLEL_STEPS = 100_000  # run-steps below which a loop runs in the calling th
 
 
 def _compiled(kernel: str, C_nb0, velocity0, position0, delta_theta_b, delta_v_b, step_s, every,
-              errors: IncrementErrors | None = None, attitude: bool = True) -> Strapdown:
+              errors: IncrementErrors | None = None, attitude: bool = True,
+              reference_n: np.ndarray | None = None) -> Strapdown:
     """Run a compiled strapdown loop of :mod:`navtrade._strapdown`.
 
     Without ``errors``: over the leading axes of the increments (flattened to runs; the
@@ -157,8 +162,10 @@ def _compiled(kernel: str, C_nb0, velocity0, position0, delta_theta_b, delta_v_b
     if n * steps < _PARALLEL_STEPS:
         loop = _strapdown.SERIAL.get(kernel, loop)
     state = flat(C_nb0, (3, 3)), flat(velocity0, (3,)), flat(position0, (3,))
+    # a writable copy: a read-only array (the cached truth's) is another type to numba, another compilation
+    reference_n = np.zeros((0, 3)) if reference_n is None else np.array(reference_n, dtype=float, order="C")
     arrays = loop(*state, increments(delta_theta_b), increments(delta_v_b), error_args, float(step_s), int(every),
-                  bool(attitude))
+                  bool(attitude), reference_n)
     if not attitude:
         return Strapdown(None, None, None, arrays[3].reshape(lead + arrays[3].shape[1:]))
     return Strapdown(*(a.reshape(lead + a.shape[1:]) for a in arrays))
@@ -274,6 +281,7 @@ class Wgs84(Mechanization):
     name = "wgs84"
     velocity_frame = "n"
     kernel = "wgs84"
+    positions_n = False
 
     # ---------------------------------------------------------------- the update
 
