@@ -19,8 +19,8 @@ _BLOCK = 128  # numpy's PW_BLOCKSIZE
 @njit(cache=True, inline="always")
 def _block_sum(a, lo, n):
     """numpy's sum of a block of n <= 128 values: 8 interleaved partial sums. Indexed
-    through a view of the block from 0 (indices into ``a`` at ``lo + i`` kept LLVM from
-    vectorizing the partial sums: twice the time)."""
+    through a view of the block from 0, by unsigned indices: a signed one costs each
+    access numba's negative-index wraparound (a compare and a select), which took 3/4 of the time."""
     b = a[lo : lo + n]
     if n < 8:
         total = 0.0
@@ -28,18 +28,19 @@ def _block_sum(a, lo, n):
             total += b[i]
         return total
     r0, r1, r2, r3, r4, r5, r6, r7 = b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]
-    whole = n - n % 8
-    for i in range(8, whole, 8):
+    one = np.uint64(1)
+    for row in range(1, n // 8):
+        i = np.uint64(8 * row)
         r0 += b[i]
-        r1 += b[i + 1]
-        r2 += b[i + 2]
-        r3 += b[i + 3]
-        r4 += b[i + 4]
-        r5 += b[i + 5]
-        r6 += b[i + 6]
-        r7 += b[i + 7]
+        r1 += b[i + one]
+        r2 += b[i + 2 * one]
+        r3 += b[i + 3 * one]
+        r4 += b[i + 4 * one]
+        r5 += b[i + 5 * one]
+        r6 += b[i + 6 * one]
+        r7 += b[i + 7 * one]
     total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for i in range(whole, n):
+    for i in range(n - n % 8, n):
         total += b[i]
     return total
 
@@ -86,18 +87,19 @@ def _largest(a):
             largest = a[i] if a[i] > largest else largest
         return largest
     r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
-    whole = n - n % 8
-    for i in range(8, whole, 8):
+    one = np.uint64(1)  # unsigned indices: see _block_sum
+    for row in range(1, n // 8):
+        i = np.uint64(8 * row)
         r0 = a[i] if a[i] > r0 else r0
-        r1 = a[i + 1] if a[i + 1] > r1 else r1
-        r2 = a[i + 2] if a[i + 2] > r2 else r2
-        r3 = a[i + 3] if a[i + 3] > r3 else r3
-        r4 = a[i + 4] if a[i + 4] > r4 else r4
-        r5 = a[i + 5] if a[i + 5] > r5 else r5
-        r6 = a[i + 6] if a[i + 6] > r6 else r6
-        r7 = a[i + 7] if a[i + 7] > r7 else r7
+        r1 = a[i + one] if a[i + one] > r1 else r1
+        r2 = a[i + 2 * one] if a[i + 2 * one] > r2 else r2
+        r3 = a[i + 3 * one] if a[i + 3 * one] > r3 else r3
+        r4 = a[i + 4 * one] if a[i + 4 * one] > r4 else r4
+        r5 = a[i + 5 * one] if a[i + 5 * one] > r5 else r5
+        r6 = a[i + 6 * one] if a[i + 6 * one] > r6 else r6
+        r7 = a[i + 7 * one] if a[i + 7 * one] > r7 else r7
     largest = max(max(max(r0, r1), max(r2, r3)), max(max(r4, r5), max(r6, r7)))
-    for i in range(whole, n):
+    for i in range(n - n % 8, n):
         largest = a[i] if a[i] > largest else largest
     return largest
 
