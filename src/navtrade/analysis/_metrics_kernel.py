@@ -173,17 +173,21 @@ def envelope_add(errors_n, horizontal_sum_m, abs_sum_n, kept, column):
         lo = block * _ENVELOPE_BLOCK
         hi = min(lo + _ENVELOPE_BLOCK, samples)
         h_sum, a_sum = np.zeros(hi - lo), np.zeros((hi - lo, 3))
+        one = np.uint64(1)  # unsigned indices: see _block_sum (a fifth of this pass)
         for r in range(runs):
-            for s in range(lo, hi):
-                x, y, z = errors_n[r, s, 0], errors_n[r, s, 1], errors_n[r, s, 2]
+            run, keep, kept_column = np.uint64(r), r < taken, np.uint64(column + r)
+            for offset in range(hi - lo):
+                i = np.uint64(offset)
+                s = np.uint64(lo) + i
+                x, y, z = errors_n[run, s, 0 * one], errors_n[run, s, one], errors_n[run, s, 2 * one]
                 horizontal = np.sqrt(x * x + y * y)
-                if r < taken:
-                    kept[s, column + r] = horizontal
+                if keep:
+                    kept[s, kept_column] = horizontal
                 # from zero: 0 + v is v for the values >= 0 (or NaN) summed here, as numpy's first term
-                h_sum[s - lo] += horizontal
-                a_sum[s - lo, 0] += abs(x)
-                a_sum[s - lo, 1] += abs(y)
-                a_sum[s - lo, 2] += abs(z)
+                h_sum[i] += horizontal
+                a_sum[i, 0 * one] += abs(x)
+                a_sum[i, one] += abs(y)
+                a_sum[i, 2 * one] += abs(z)
         for s in range(lo, hi):
             horizontal_sum_m[s] += h_sum[s - lo]
             for i in range(3):
