@@ -112,15 +112,22 @@ def _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out_
         _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state)
         # position i samples after the epoch: extrapolation[i] . x; an axis at a time,
         # its state in registers (a loop over the axes inside one over the samples
-        # reloaded it at each store)
+        # reloaded it at each store), by unsigned indices (numba's negative-index
+        # wraparound of signed ones cost a quarter of the pass)
         span = min(stride, samples - s0)
+        one, run, first_sample = np.uint64(1), np.uint64(r), np.uint64(s0)
         for a in range(axes):
             x0, x1 = state[a, 0], state[a, 1]
-            for i in range(span):
-                out_r[s0 + i, a] = errors[r, s0 + i, a] - (x0 * extrapolation[i, 0] + x1 * extrapolation[i, 1])
+            axis = np.uint64(a)
+            for offset in range(span):
+                i = np.uint64(offset)
+                s = first_sample + i
+                out_r[s, axis] = errors[run, s, axis] - (x0 * extrapolation[i, 0 * one] + x1 * extrapolation[i, one])
         for a in range(axes, total):
-            for i in range(span):
-                out_r[s0 + i, a] = errors[r, s0 + i, a]
+            axis = np.uint64(a)
+            for offset in range(span):
+                s = first_sample + np.uint64(offset)
+                out_r[s, axis] = errors[run, s, axis]
 
 
 @njit(cache=True, parallel=True)
@@ -163,10 +170,13 @@ def _statistics_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, 
             break
         _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state)
         x0, x1, y0, y1 = state[0, 0], state[0, 1], state[1, 0], state[1, 1]
-        for i in range(min(stride, samples - s0)):
-            e0, e1 = extrapolation[i, 0], extrapolation[i, 1]
-            abs_x[s0 + i] = errors[r, s0 + i, 0] - (x0 * e0 + x1 * e1)
-            abs_y[s0 + i] = errors[r, s0 + i, 1] - (y0 * e0 + y1 * e1)
+        one, run, first_sample = np.uint64(1), np.uint64(r), np.uint64(s0)  # unsigned: see _filter_run
+        for offset in range(min(stride, samples - s0)):
+            i = np.uint64(offset)
+            s = first_sample + i
+            e0, e1 = extrapolation[i, 0 * one], extrapolation[i, one]
+            abs_x[s] = errors[run, s, 0 * one] - (x0 * e0 + x1 * e1)
+            abs_y[s] = errors[run, s, one] - (y0 * e0 + y1 * e1)
     for s in range(samples):
         record_sample(s, abs_x[s], abs_y[s], norm, abs_x, abs_y, square)
     summarize(norm, abs_x, abs_y, square, out)
