@@ -326,19 +326,29 @@ def simulate(scenario: Scenario, progress: Progress | None = None, keep_runs: in
     error_n = np.concatenate(kept) if kept else np.empty((0, len(time_s), 3))
     truth_n = truth.position_n[:: truth.step_ratio]
     ned = {"units": "m", "frame": "NED"}
-    ds = xr.Dataset(
-        {
-            "error_n": (("run", "time", "axis"), error_n, ned | {"long_name": "position error (navigation minus truth)"}),
-            "truth_n": (("time", "axis"), truth_n, ned | {"long_name": "true position"}),
-            "estimate_n": (("run", "time", "axis"), truth_n + error_n, ned | {"long_name": "estimated (navigation) position"}),
-            "mean_abs_error_n": (("time", "axis"), envelope.abs_sum_n / scenario.montecarlo.runs,
-                                 ned | {"long_name": "mean absolute position error over all runs"}),
-            "horizontal_error_mean": ("time", envelope.sum_m / envelope.count,
-                                      {"units": "m", "long_name": "mean horizontal position error over all runs"}),
-            "horizontal_error_quantile": (("quantile", "time"), envelope.quantiles(),
-                                          {"units": "m", "long_name": "quantile over runs of the horizontal position error",
-                                           "runs": envelope.kept_runs}),
-        },
+    variables = {
+        "error_n": (("run", "time", "axis"), error_n, ned | {"long_name": "position error (navigation minus truth)"}),
+        "truth_n": (("time", "axis"), truth_n, ned | {"long_name": "true position"}),
+        "estimate_n": (("run", "time", "axis"), truth_n + error_n, ned | {"long_name": "estimated (navigation) position"}),
+        "mean_abs_error_n": (("time", "axis"), envelope.abs_sum_n / scenario.montecarlo.runs,
+                             ned | {"long_name": "mean absolute position error over all runs"}),
+        "horizontal_error_mean": ("time", envelope.sum_m / envelope.count,
+                                  {"units": "m", "long_name": "mean horizontal position error over all runs"}),
+        "horizontal_error_quantile": (("quantile", "time"), envelope.quantiles(),
+                                      {"units": "m", "long_name": "quantile over runs of the horizontal position error",
+                                       "runs": envelope.kept_runs}),
+    }
+    if truth.position_geodetic is not None:
+        variables |= _geodetic(truth) | _geodetic(truth, error_n)
+    if bounds:
+        found = position_bounds(scenario)
+        info = {"source": found.source} | ({"reason": found.reason} if found.reason else {})
+        variables["error_mean_n"] = (("time", "axis"), found.mean_n, ned | info | {"long_name": "expected position error (centre of the 3-sigma bounds)"})
+        variables["error_3sigma_n"] = (("time", "axis"), 3.0 * found.sigma_n, ned | info | {"long_name": "3-sigma position error bound (3 standard deviations)"})
+    variables |= {name: ((), value, {"units": "m"}) for name, value in metrics.items()}
+    # one construction: each variable set afterwards was a merge and an alignment (~2 ms each)
+    return xr.Dataset(
+        variables,
         coords={
             "run": ("run", np.arange(len(error_n)), {"long_name": "Monte Carlo run index"}),
             "time": ("time", time_s, {"units": "s", "long_name": "time since start"}),
@@ -347,13 +357,3 @@ def simulate(scenario: Scenario, progress: Progress | None = None, keep_runs: in
         },
         attrs={"model": scenario.fusion.model, "navtrade_version": __version__, "scenario_json": scenario.model_dump_json()},
     )
-    if truth.position_geodetic is not None:
-        ds = ds.assign(_geodetic(truth) | _geodetic(truth, error_n))
-    if bounds:
-        found = position_bounds(scenario)
-        info = {"source": found.source} | ({"reason": found.reason} if found.reason else {})
-        ds["error_mean_n"] = (("time", "axis"), found.mean_n, ned | info | {"long_name": "expected position error (centre of the 3-sigma bounds)"})
-        ds["error_3sigma_n"] = (("time", "axis"), 3.0 * found.sigma_n, ned | info | {"long_name": "3-sigma position error bound (3 standard deviations)"})
-    for name, value in metrics.items():
-        ds[name] = ((), value, {"units": "m"})
-    return ds
