@@ -77,23 +77,6 @@ def gains(Phi, Qd, r_m2, P0, epochs):
 
 
 @njit(cache=True, inline="always")
-def _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state):
-    """Epoch ``j`` (at sample ``s0``) of run ``r``: its posterior into ``state`` (axes, 2) and
-    the prior of epoch ``j + 1`` into ``x[r]``."""
-    for a in range(x.shape[1]):
-        # x = x + K (z - H x),  z = e - e_fix
-        x0, x1 = x[r, a, 0], x[r, a, 1]
-        innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
-        if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
-            x0 = x0 + innovation * K[j, 0]
-            x1 = x1 + innovation * K[j, 1]
-        state[a, 0], state[a, 1] = x0, x1
-        # x = Phi x
-        x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
-        x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
-
-
-@njit(cache=True, inline="always")
 def _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out_r, first, last):
     """Epochs ``first..last-1`` of run ``r`` of :func:`filter_epochs`, written to ``out_r``
     (samples, written axes): the filtered axes, then the others up to ``out_r``'s count."""
@@ -109,7 +92,17 @@ def _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out_
         s0 = start[r] + j * stride
         if s0 >= samples:  # past the flight: nothing left to write
             break
-        _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state)
+        # x = x + K (z - H x),  z = e - e_fix
+        for a in range(axes):
+            x0, x1 = x[r, a, 0], x[r, a, 1]
+            innovation = (errors[r, s0, a] - fix_m[r, j, a]) - x0
+            if np.isfinite(innovation) and abs(innovation) <= limit_m[j]:
+                x0 = x0 + innovation * K[j, 0]
+                x1 = x1 + innovation * K[j, 1]
+            state[a, 0], state[a, 1] = x0, x1
+            # x = Phi x
+            x[r, a, 0] = x0 * Phi[0, 0] + x1 * Phi[0, 1]
+            x[r, a, 1] = x0 * Phi[1, 0] + x1 * Phi[1, 1]
         # position i samples after the epoch: extrapolation[i] . x; an axis at a time,
         # its state in registers (a loop over the axes inside one over the samples
         # reloaded it at each store), by unsigned indices (numba's negative-index
@@ -155,28 +148,15 @@ def filter_epochs(x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out, 
 
 @njit(cache=True, inline="always")
 def _statistics_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, out):
-    """:func:`filter_statistics` of run ``r`` into ``out`` (6,). The filtered horizontal
-    errors (the numbers :func:`_filter_run` writes, by the same expressions) go into the
-    statistics' |e_x|, |e_y| arrays, which one contiguous pass then turns into the
-    per-sample values in place: a pass that vectorizes, unlike one reading the strided errors."""
-    samples, stride = errors.shape[1], extrapolation.shape[0]
-    norm, abs_x, abs_y, square = np.empty(samples), np.empty(samples), np.empty(samples), np.empty(samples)
-    state = np.empty((2, 2))
-    for s in range(min(start[r], samples)):
-        abs_x[s], abs_y[s] = errors[r, s, 0], errors[r, s, 1]
-    for j in range(K.shape[0]):
-        s0 = start[r] + j * stride
-        if s0 >= samples:
-            break
-        _update(r, j, s0, x, errors, fix_m, Phi, K, limit_m, state)
-        x0, x1, y0, y1 = state[0, 0], state[0, 1], state[1, 0], state[1, 1]
-        one, run, first_sample = np.uint64(1), np.uint64(r), np.uint64(s0)  # unsigned: see _filter_run
-        for offset in range(min(stride, samples - s0)):
-            i = np.uint64(offset)
-            s = first_sample + i
-            e0, e1 = extrapolation[i, 0 * one], extrapolation[i, one]
-            abs_x[s] = errors[run, s, 0 * one] - (x0 * e0 + x1 * e1)
-            abs_y[s] = errors[run, s, one] - (y0 * e0 + y1 * e1)
+    """:func:`filter_statistics` of run ``r`` into ``out`` (6,). :func:`_filter_run` writes
+    the filtered horizontal errors into the rows of ``filtered`` (2, samples) through its
+    transpose, and those rows are then the statistics' |e_x|, |e_y| arrays, which one
+    contiguous pass turns into the per-sample values in place (a pass that vectorizes)."""
+    samples = errors.shape[1]
+    filtered = np.empty((2, samples))
+    _filter_run(r, x, errors, fix_m, start, Phi, K, limit_m, extrapolation, filtered.T, 0, K.shape[0])
+    abs_x, abs_y = filtered[0], filtered[1]
+    norm, square = np.empty(samples), np.empty(samples)
     for s in range(samples):
         record_sample(s, abs_x[s], abs_y[s], norm, abs_x, abs_y, square)
     summarize(norm, abs_x, abs_y, square, out)
