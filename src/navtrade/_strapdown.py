@@ -20,9 +20,10 @@ m/s; ``errors`` an IMU error model of the runs
 (:mod:`navtrade.sensors._imu_kernel`; all zero for increments already measured); ``step_s`` s.
 Outputs at samples ``0, every, 2 every, ...``: C_nb (runs, out, 3, 3), velocity (runs, out, 3)
 in the mechanization's velocity frame, velocity_n (runs, out, 3) NED, position_n (runs, out, 3);
-with ``attitude`` False only position_n (the others have no samples). Where ``reference_n``
-(out, 3) has samples, position_n is the position minus it: the free INS's errors about the
-truth, stored as they are computed instead of by a second pass over the runs ((0, 3): none).
+with ``attitude`` False only position_n (the others have no samples). position_n is the
+position minus ``reference_n`` (out, 3): with the truth's, the free INS's errors, stored as
+they are computed instead of by a second pass over the runs; zeros give the positions
+themselves (``x - 0.0`` is ``x``, bit for bit).
 """
 
 import types
@@ -117,21 +118,31 @@ def _matmul(A, B, out):
 
 @njit(cache=True, inline="always")
 def _store(C, velocity, velocity_n, position, r, j, C_out, velocity_out, velocity_n_out, position_out, reference_n):
-    """Write output sample ``j`` of run ``r``: C a 9-tuple, the vectors 3-tuples (the
-    attitude and velocities only where ``C_out`` has samples); the position minus
-    ``reference_n[j]`` where ``reference_n`` has samples."""
-    if reference_n.shape[0] > 0:
-        for i in range(3):
-            position_out[r, j, i] = position[i] - reference_n[j, i]
-    else:
-        for i in range(3):
-            position_out[r, j, i] = position[i]
+    """Write output sample ``j`` of run ``r``: C a 9-tuple, the vectors 3-tuples; the
+    position minus ``reference_n[j]``, the attitude and velocities only where ``C_out``
+    has samples."""
+    _store_position(position, r, j, position_out, reference_n)
     if C_out.shape[1] > 0:
-        for i in range(3):
-            velocity_out[r, j, i] = velocity[i]
-            velocity_n_out[r, j, i] = velocity_n[i]
-            for m in range(3):
-                C_out[r, j, i, m] = C[3 * i + m]
+        _store_state(C, velocity, velocity_n, r, j, C_out, velocity_out, velocity_n_out)
+
+
+@njit(cache=True, inline="always")
+def _store_position(position, r, j, position_out, reference_n):
+    """``position - reference_n[j]`` into ``position_out[r, j]``: straight-line code, so numba's
+    pruning removes the reference counts its inlined array arguments take (a count is an
+    atomic operation on the shared array, which the threads would contend for at every sample)."""
+    position_out[r, j, 0] = position[0] - reference_n[j, 0]
+    position_out[r, j, 1] = position[1] - reference_n[j, 1]
+    position_out[r, j, 2] = position[2] - reference_n[j, 2]
+
+
+@njit(cache=True, inline="always")
+def _store_state(C, velocity, velocity_n, r, j, C_out, velocity_out, velocity_n_out):
+    for i in range(3):
+        velocity_out[r, j, i] = velocity[i]
+        velocity_n_out[r, j, i] = velocity_n[i]
+        for m in range(3):
+            C_out[r, j, i, m] = C[3 * i + m]
 
 
 @njit(cache=True, inline="always")
@@ -190,11 +201,14 @@ def _kinematic_run(r, C_nb0, velocity0_b, position0_n, delta_theta_b, delta_v_b,
     C, v_b, p = _pack(C_nb0[r]), _vector(velocity0_b[r]), _vector(position0_n[r])
     v_n = _vector(C_nb0[r] @ velocity0_b[r])
     _store(C, v_b, v_n, p, r, 0, C_out, velocity_out, velocity_n_out, position_out, reference_n)
+    j, left = 0, every  # the output sample and the steps to the next: no division a step
     for k in range(delta_theta_b.shape[1]):
         dtheta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v)
         C, v_b, v_n, p = kinematic_step(C, v_b, v_n, p, dtheta, dv, step_s)
-        if (k + 1) % every == 0:
-            _store(C, v_b, v_n, p, r, (k + 1) // every, C_out, velocity_out, velocity_n_out, position_out, reference_n)
+        left -= 1
+        if left == 0:
+            j, left = j + 1, every
+            _store(C, v_b, v_n, p, r, j, C_out, velocity_out, velocity_n_out, position_out, reference_n)
 
 
 @njit(cache=True, parallel=True)
@@ -285,6 +299,7 @@ def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_
     C, v, p = _pack(C_nb0[r]), _vector(velocity0_n[r]), _vector(position0[r])
     previous_theta, previous_v = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # the increment before the first: zero
     _store(C, v, v, p, r, 0, C_out, velocity_out, velocity_out, position_out, reference_n)
+    j, left = 0, every
     for k in range(delta_theta_b.shape[1]):
         theta, dv = _increments(errors, r, k, delta_theta_b, delta_v_b, b, gm_state, block, e_theta, e_v)
         if rotating:
@@ -293,8 +308,10 @@ def _ned_run(r, rotating, C_nb0, velocity0_n, position0, delta_theta_b, delta_v_
             C, v, p = wgs84_step(C, v, p, sigma, du, step_s)
         else:
             C, v, p = local_level_step(C, v, p, theta, dv, step_s)
-        if (k + 1) % every == 0:
-            _store(C, v, v, p, r, (k + 1) // every, C_out, velocity_out, velocity_out, position_out, reference_n)
+        left -= 1
+        if left == 0:
+            j, left = j + 1, every
+            _store(C, v, v, p, r, j, C_out, velocity_out, velocity_out, position_out, reference_n)
 
 
 @njit(cache=True, parallel=True)

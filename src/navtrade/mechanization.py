@@ -163,7 +163,8 @@ def _compiled(kernel: str, C_nb0, velocity0, position0, delta_theta_b, delta_v_b
         loop = _strapdown.SERIAL.get(kernel, loop)
     state = flat(C_nb0, (3, 3)), flat(velocity0, (3,)), flat(position0, (3,))
     # a writable copy: a read-only array (the cached truth's) is another type to numba, another compilation
-    reference_n = np.zeros((0, 3)) if reference_n is None else np.array(reference_n, dtype=float, order="C")
+    out = steps // every + 1
+    reference_n = np.zeros((out, 3)) if reference_n is None else np.array(reference_n, dtype=float, order="C")
     arrays = loop(*state, increments(delta_theta_b), increments(delta_v_b), error_args, float(step_s), int(every),
                   bool(attitude), reference_n)
     if not attitude:
