@@ -58,3 +58,24 @@ def test_envelope_equals_numpy_bit_for_bit(monkeypatch):
     np.testing.assert_array_equal(envelope.abs_sum_n, abs_sum)
     assert envelope.count == 21 and envelope.kept_runs == 10
     np.testing.assert_array_equal(envelope.quantiles(), np.quantile(kept.T, mc.ENVELOPE_QUANTILES, axis=1))
+
+
+@pytest.mark.parametrize("runs", [1, 2, 3, 21, 838])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_sorted_quantiles_equal_numpy_bit_for_bit(runs, dtype):
+    """The envelope's quantiles of sorted rows (two order statistics each) against
+    ``np.quantile`` of the unsorted rows: ties, infinities, a NaN, the ends q = 0 and 1."""
+    from navtrade.experiments import montecarlo as mc
+
+    rng = np.random.default_rng(runs)
+    rows = (rng.random((40, runs)) * 100).astype(dtype)
+    rows[3, : runs // 2 + 1] = 7.0
+    rows[5, 0] = np.nan
+    rows[6, -1] = np.inf
+    rows[7, 0] = -np.inf
+    for probabilities in (mc.ENVELOPE_QUANTILES, (0.0, 0.25, 0.999, 1.0)):
+        with np.errstate(invalid="ignore"):  # inf - inf in both interpolations
+            expected = np.quantile(rows, probabilities, axis=1)
+            got = mc.sorted_quantiles(np.sort(rows, axis=1), probabilities)
+        assert got.dtype == expected.dtype
+        np.testing.assert_array_equal(got, expected)

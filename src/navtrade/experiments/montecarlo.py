@@ -252,19 +252,37 @@ class _Envelope:
         """(quantiles, samples), m: rows sorted in place, then their quantiles, a block of rows
         per core (numpy's sort releases the GIL; each row's quantiles are its own).
 
-        Sorting first changes no value (a quantile is a function of the order statistics) and
-        costs a third of the pass: numpy sorts float32 rows with SIMD, while ``np.quantile``'s
-        partition at six order statistics runs scalar (10001 rows of 838 runs: 58 ms to sort,
-        15 ms for the quantiles of sorted rows, 200 ms for the quantiles unsorted, one core)."""
+        Sorting first changes no value (a quantile is a function of the order statistics):
+        numpy sorts float32 rows with SIMD, while ``np.quantile``'s partition at six order
+        statistics runs scalar, on a strided copy (10001 rows of 838 runs, one core: 59 ms to
+        sort, 200 ms for the quantiles unsorted, 52 ms of sorted rows, 3-4 ms through
+        :func:`sorted_quantiles`)."""
         rows = self.kept[:, : self.kept_runs]
         blocks = np.array_split(np.arange(len(rows)), min(os.cpu_count() or 1, len(rows)))
 
         def block_quantiles(block: np.ndarray) -> np.ndarray:
             part = rows[block[0] : block[-1] + 1]
             part.sort(axis=1)
-            return np.quantile(part, ENVELOPE_QUANTILES, axis=1, overwrite_input=True)
+            return sorted_quantiles(part, ENVELOPE_QUANTILES)
 
         return np.concatenate(list(_threads.pool().map(block_quantiles, blocks)), axis=1)
+
+
+def sorted_quantiles(rows: np.ndarray, probabilities: tuple[float, ...]) -> np.ndarray:
+    """``np.quantile(rows, probabilities, axis=1)`` of rows sorted ascending (NaN last, as
+    numpy sorts), bit for bit, from the two order statistics each quantile interpolates:
+    numpy's linear quantile at ``q`` is that of the pair ``(x[i], x[i + 1])`` at the fraction
+    ``q (n - 1) - i`` (``i`` its floor), the fraction computed as numpy computes it, so the
+    full row's partition is never run. A row with a NaN gives NaN, as in numpy."""
+    n = rows.shape[1]
+    if n < 2:
+        return np.quantile(rows, probabilities, axis=1)
+    virtual = (n - 1) * np.asarray(probabilities, dtype=float)  # numpy's "virtual index" of each quantile
+    below = np.minimum(np.floor(virtual).astype(int), n - 2)
+    # the fraction as an array: a Python float would make numpy interpolate in float32
+    out = np.concatenate([np.quantile(rows[:, i : i + 2], np.array([v - i]), axis=1) for i, v in zip(below, virtual)])
+    out[:, np.isnan(rows[:, -1])] = np.nan
+    return out
 
 
 def _geodetic(truth: trajectory.Truth, errors_n: np.ndarray | None = None) -> dict[str, tuple]:
