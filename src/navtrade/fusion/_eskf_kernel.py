@@ -56,14 +56,8 @@ CODES = {"kinematic": KINEMATIC, "local-level": LOCAL_LEVEL, "wgs84": WGS84}
 
 @njit(cache=True, inline="always")
 def _position_n(mechanization, p, truth_n, geodetic, sample, out):
-    """``Mechanization.position_n`` of one position at IMU sample ``sample`` into ``out``."""
-    if mechanization == WGS84:
-        north, east, down = earth.geodetic_offset_n(p[0], p[1], p[2], geodetic[sample, 0], geodetic[sample, 1],
-                                                    geodetic[sample, 2])
-        out[0], out[1], out[2] = truth_n[sample, 0] + north, truth_n[sample, 1] + east, truth_n[sample, 2] + down
-    else:
-        for i in range(3):
-            out[i] = p[i]
+    """``Mechanization.position_n`` of one position (array) at IMU sample ``sample`` into ``out``."""
+    _set(_geodetic_position_n(_vector(p), truth_n, geodetic, sample) if mechanization == WGS84 else _vector(p), out)
 
 
 @njit(cache=True, inline="always")
@@ -74,14 +68,37 @@ def _set(x, out):
 
 
 @njit(cache=True, inline="always")
-def _record(mechanization, p, bias, truth_n, geodetic, sample, r, j, work, error_n, bias_n):
-    _position_n(mechanization, p, truth_n, geodetic, sample, work)
-    for i in range(3):
-        error_n[r, j, i] = work[i] - truth_n[sample, i]
+def _record(mechanization, p, bias, truth_n, geodetic, sample, r, j, error_n, bias_n):
+    """Output sample ``j`` of run ``r`` at IMU sample ``sample``: the position error about
+    the truth of the position ``p`` (3-tuple), and the bias estimates where ``bias_n`` has
+    samples. Outside the segments' loop; :func:`_propagate` writes its samples in the same
+    steps, inline (see there)."""
+    position = _geodetic_position_n(p, truth_n, geodetic, sample) if mechanization == WGS84 else p
+    _store_error(position, truth_n, sample, r, j, error_n)
     if bias_n.shape[1] > 0:
-        for t in range(2):
-            for i in range(3):
-                bias_n[r, j, t, i] = bias[t, i]
+        _store_bias(bias, r, j, bias_n)
+
+
+@njit(cache=True, inline="always")
+def _geodetic_position_n(p, truth_n, geodetic, sample):
+    """The NED position (3-tuple) of the geodetic position ``p`` (3-tuple: rad, rad, m) as
+    ``Wgs84.position_n``: the truth's plus the offset from the truth at IMU sample ``sample``."""
+    north, east, down = earth.geodetic_offset_n(p[0], p[1], p[2], geodetic[sample, 0], geodetic[sample, 1],
+                                                geodetic[sample, 2])
+    return truth_n[sample, 0] + north, truth_n[sample, 1] + east, truth_n[sample, 2] + down
+
+
+@njit(cache=True, inline="always")
+def _store_error(position, truth_n, sample, r, j, error_n):
+    error_n[r, j, 0] = position[0] - truth_n[sample, 0]
+    error_n[r, j, 1] = position[1] - truth_n[sample, 1]
+    error_n[r, j, 2] = position[2] - truth_n[sample, 2]
+
+
+@njit(cache=True, inline="always")
+def _store_bias(bias, r, j, bias_n):
+    bias_n[r, j, 0, 0], bias_n[r, j, 0, 1], bias_n[r, j, 0, 2] = bias[0, 0], bias[0, 1], bias[0, 2]
+    bias_n[r, j, 1, 0], bias_n[r, j, 1, 1], bias_n[r, j, 1, 2] = bias[1, 0], bias[1, 1], bias[1, 2]
 
 
 @njit(cache=True, inline="always")
@@ -123,13 +140,13 @@ def _gain(K, y, n, dx):
 def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, imu_block, previous, error_n, bias_n, vectors):
     """The strapdown of one run over IMU steps ``start..stop-1`` with the bias compensation
     held (the Gauss-Markov estimates decaying), recording the output samples inside;
-    ``vectors`` (7, 3) are scratch (allocated once per run: a thousand segments' allocations
+    ``vectors`` (6, 3) are scratch (allocated once per run: a thousand segments' allocations
     cost more than their arithmetic). The state is held in tuples over the segment and
     written back to C, v, p at its end (a function of its own, not inlined: numba's parallel
     analysis cannot follow the tuples through the ``prange`` body of :func:`advance`)."""
     mechanization, delta_theta_b, delta_v_b, h, ratio, truth_n, geodetic, decay_mid, decay_end, has_gm = flight
     e_theta, e_v, theta, dv, sigma = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4]
-    du, work = vectors[5], vectors[6]
+    du = vectors[5]
     C_t, v_t, p_t = _pack(C), _vector(v), _vector(p)
     v_n_t = _apply(C_t, v_t)  # the kinematic recursion's previous v_n
     for k in range(start, stop):
@@ -160,7 +177,14 @@ def _propagate(r, start, stop, flight, errors, C, v, p, bias, gm, imu_gm, imu_bl
         else:
             C_t, v_t, p_t = wgs84_step(C_t, v_t, p_t, _vector(sigma), _vector(du), h)
         if (k + 1) % ratio == 0 and k + 1 < stop:
-            _record(mechanization, p_t, bias, truth_n, geodetic, k + 1, r, (k + 1) // ratio, work, error_n, bias_n)
+            # _record's steps written out: an inlined function with array arguments and branches
+            # keeps numba's reference counts of them, two atomic operations an array a sample
+            # on arrays every thread shares (straight-line helpers have theirs pruned)
+            sample, j = k + 1, (k + 1) // ratio
+            position = _geodetic_position_n(p_t, truth_n, geodetic, sample) if mechanization == WGS84 else p_t
+            _store_error(position, truth_n, sample, r, j, error_n)
+            if bias_n.shape[1] > 0:
+                _store_bias(bias, r, j, bias_n)
     _unpack(C_t, C)  # the run's state arrays, corrected in place at the updates
     _set(v_t, v)
     _set(p_t, p)
@@ -178,10 +202,10 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
         # arrays keep LLVM from holding the state in registers (2x slower)
         C, v, p, bias, gm, vo = C_all[r].copy(), v_all[r].copy(), p_all[r].copy(), bias_all[r].copy(), gm_all[r].copy(), vo_all[r].copy()
         imu_gm, previous, imu_block = imu_gm_all[r].copy(), previous_all[r].copy(), imu_block_all[r]
-        rotation, vectors = np.empty((3, 3)), np.empty((7, 3))
+        rotation, vectors = np.empty((3, 3)), np.empty((6, 3))
         work, dx, y3, y2 = np.empty(3), np.empty(n_states), np.empty(3), np.empty(2)
         if begin == 0 and not resume:
-            _record(mechanization, p, bias, truth_n, geodetic, 0, r, 0, work, error_n, bias_n)
+            _record(mechanization, _vector(p), bias, truth_n, geodetic, 0, r, 0, error_n, bias_n)
         for e in range(begin, end):
             stop = ends[e]
             if not (resume and e == begin):
@@ -215,7 +239,7 @@ def advance(state, flight, errors, plan, records, begin, end, resume, pause):
                     _gain(K_sm[fix], y2, n_states, dx)
                     _inject(mechanization, dx, has_gm, C, v, p, bias, gm, vo, rotation)
             if stop % ratio == 0:
-                _record(mechanization, p, bias, truth_n, geodetic, stop, r, stop // ratio, work, error_n, bias_n)
+                _record(mechanization, _vector(p), bias, truth_n, geodetic, stop, r, stop // ratio, error_n, bias_n)
         C_all[r, :, :] = C
         v_all[r, :] = v
         p_all[r, :] = p
