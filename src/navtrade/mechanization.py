@@ -165,6 +165,8 @@ def _compiled(kernel: str, C_nb0, velocity0, position0, delta_theta_b, delta_v_b
     # a writable copy: a read-only array (the cached truth's) is another type to numba, another compilation
     out = steps // every + 1
     reference_n = np.zeros((out, 3)) if reference_n is None else np.array(reference_n, dtype=float, order="C")
+    if reference_n.shape != (out, 3):  # the loop reads it unchecked at every output sample
+        raise ValueError(f"reference_n of shape {reference_n.shape}: must be ({out}, 3), one position per output sample")
     arrays = loop(*state, increments(delta_theta_b), increments(delta_v_b), error_args, float(step_s), int(every),
                   bool(attitude), reference_n)
     if not attitude:

@@ -85,3 +85,26 @@ def test_kinematic_gyro_bias_does_not_couple_gravity():
     expected = 50.0 * bias_dph * DPH * t**2 / 2
     # yaw error psi = eps t turns the north velocity east; small-angle, 1 % tolerance
     np.testing.assert_allclose(np.abs(errors[100:, 1]), expected[100:], rtol=0.01)
+
+
+@pytest.mark.parametrize("mechanization", ["kinematic", "local-level"])
+def test_loop_stored_errors_equal_positions_minus_truth(paper, mechanization):
+    """The flat-earth loop stores each position minus the reference as it goes: the same
+    numbers, bit for bit, as the positions (no reference: zeros subtracted) minus the truth
+    afterwards, at the paper's IMU errors; a reference of another length is refused (the
+    loop reads it unchecked)."""
+    from navtrade.sensors import imu as imu_model
+
+    scenario = paper.with_overrides({"ins.mechanization": mechanization})
+    truth = mc.truth_of(scenario)
+    every = truth.step_ratio
+    reference_n = truth.position_n[::every]
+
+    def errors():  # fresh generators each call: a model's draws are taken once
+        return imu_model.error_model(scenario.imu, truth.imu_step_s, scenario.montecarlo.seed, np.arange(3))
+
+    stored = truth.mechanization.navigate(truth, errors(), every, False, reference_n).position
+    positions = truth.mechanization.navigate(truth, errors(), every, False).position
+    np.testing.assert_array_equal(stored, positions - reference_n)
+    with pytest.raises(ValueError, match="reference_n of shape"):
+        truth.mechanization.navigate(truth, errors(), every, False, reference_n[:-1])
