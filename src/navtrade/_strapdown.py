@@ -138,6 +138,7 @@ def _store_position(position, r, j, position_out, reference_n):
 
 @njit(cache=True, inline="always")
 def _store_state(C, velocity, velocity_n, r, j, C_out, velocity_out, velocity_n_out):
+    """The attitude (9-tuple) and velocities (3-tuples) into output sample ``j`` of run ``r``."""
     for i in range(3):
         velocity_out[r, j, i] = velocity[i]
         velocity_n_out[r, j, i] = velocity_n[i]

@@ -90,6 +90,8 @@ def _geodetic_position_n(p, truth_n, geodetic, sample):
 
 @njit(cache=True, inline="always")
 def _store_error(position, truth_n, sample, r, j, error_n):
+    """``position`` (3-tuple, NED, m) minus the truth at IMU sample ``sample`` into
+    ``error_n[r, j]`` (straight-line: see :func:`_propagate`)."""
     error_n[r, j, 0] = position[0] - truth_n[sample, 0]
     error_n[r, j, 1] = position[1] - truth_n[sample, 1]
     error_n[r, j, 2] = position[2] - truth_n[sample, 2]
@@ -97,6 +99,7 @@ def _store_error(position, truth_n, sample, r, j, error_n):
 
 @njit(cache=True, inline="always")
 def _store_bias(bias, r, j, bias_n):
+    """The bias estimates ``bias`` (2, 3) into ``bias_n[r, j]`` (straight-line)."""
     bias_n[r, j, 0, 0], bias_n[r, j, 0, 1], bias_n[r, j, 0, 2] = bias[0, 0], bias[0, 1], bias[0, 2]
     bias_n[r, j, 1, 0], bias_n[r, j, 1, 1], bias_n[r, j, 1, 2] = bias[1, 0], bias[1, 1], bias[1, 2]
 
