@@ -33,11 +33,13 @@ def integrate(truth: Truth, gyro_error: np.ndarray, accel_error: np.ndarray, eve
                                    truth.delta_v_b + accel_error, truth.imu_step_s, every)
 
 
-def navigate(truth: Truth, errors: IncrementErrors, every: int = 1, attitude: bool = True) -> Strapdown:
+def navigate(truth: Truth, errors: IncrementErrors, every: int = 1, attitude: bool = True,
+             reference_n: np.ndarray | None = None) -> Strapdown:
     """:func:`integrate` on the IMU error model of a batch of runs: the flat-earth
     mechanizations generate the errors inside their compiled loop, so no (runs, steps, 3)
-    array exists (``attitude`` False: positions only)."""
-    return truth.mechanization.navigate(truth, errors, every, attitude)
+    array exists (``attitude`` False: positions only; ``reference_n``: positions minus it,
+    :meth:`navtrade.mechanization.Mechanization.navigate`)."""
+    return truth.mechanization.navigate(truth, errors, every, attitude, reference_n)
 
 
 def position_errors_n(truth: Truth, gyro_error: np.ndarray, accel_error: np.ndarray) -> np.ndarray:
@@ -52,10 +54,10 @@ def model_position_errors_n(truth: Truth, errors: IncrementErrors) -> np.ndarray
     """:func:`position_errors_n` of an IMU error model (:func:`navtrade.sensors.imu.error_model`),
     the errors generated inside the loop (:func:`navigate`); flat earth: the loop stores each
     position minus the truth (no second pass over the runs' positions)."""
+    every = truth.step_ratio
     if truth.mechanization.positions_n:
-        reference_n = truth.position_n[:: truth.step_ratio]
-        return truth.mechanization.navigate(truth, errors, truth.step_ratio, False, reference_n).position
-    return _output_errors_n(truth, navigate(truth, errors, every=truth.step_ratio, attitude=False).position)
+        return navigate(truth, errors, every, attitude=False, reference_n=truth.position_n[::every]).position
+    return _output_errors_n(truth, navigate(truth, errors, every, attitude=False).position)
 
 
 def _output_errors_n(truth: Truth, position: np.ndarray) -> np.ndarray:
